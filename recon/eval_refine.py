@@ -30,11 +30,13 @@ import numpy as np
 from drivers.hot import HotFormatError, HotSequence, find_sequences
 
 from . import metrics as M
-from .force_opt import ForceOptConfig, ObjectBatch, refine
+from .force_opt import (NET_SIGMA_FINGER_RAD, NET_SIGMA_GLOBAL_RAD, NET_SIGMA_TRANS_M,
+                        ForceOptConfig, ObjectBatch, StreamingRefiner, refine)
 
-NOISE_TRANS_M = 0.005
-NOISE_GLOBAL_RAD = 0.05
-NOISE_FINGER_RAD = (0.03, 0.15, 0.05)
+# the noise model is the error model of the visual net that L_o's default metric assumes
+NOISE_TRANS_M = NET_SIGMA_TRANS_M
+NOISE_GLOBAL_RAD = NET_SIGMA_GLOBAL_RAD
+NOISE_FINGER_RAD = NET_SIGMA_FINGER_RAD
 """Finger-joint noise sigmas (twist, flexion, abduction), radians, in each joint's anatomical
 frame (the hand model's limit frames): a network's finger errors are mostly flexion."""
 PAPER_NET_ONLY_MPJPE_MM = 13.6
@@ -136,9 +138,23 @@ def load_gt_dataset(root: str | Path, max_sequences: int | None = None,
 
 
 # ---- noise model ------------------------------------------------------------------------------
-def _unit_noise(frames: int, rng: np.random.Generator, limit_frames: np.ndarray | None
-                ) -> tuple[np.ndarray, np.ndarray]:
-    """Unit-scale noise: (frames, 48) pose and (frames, 3) translation offsets."""
+def correlate(x: np.ndarray, rho: float) -> np.ndarray:
+    """AR(1) over the frames (axis 0) of independent draws ``x``: y_0 = x_0,
+    y_t = rho y_{t-1} + sqrt(1 - rho^2) x_t, so every frame keeps the draws' variance and
+    consecutive frames correlate by rho (a tracking net's errors persist from frame to frame)."""
+    if rho == 0:
+        return x
+    y = np.array(x, dtype=np.float64, copy=True)
+    w = np.sqrt(1.0 - rho * rho)
+    for t in range(1, len(y)):
+        y[t] = rho * y[t - 1] + w * y[t]
+    return y
+
+
+def _unit_noise(frames: int, rng: np.random.Generator, limit_frames: np.ndarray | None,
+                corr: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Unit-scale noise: (frames, 48) pose and (frames, 3) translation offsets, correlated over
+    the frames by ``corr`` (``correlate``)."""
     comp = rng.normal(0, 1, (frames, 15, 3)) * np.asarray(NOISE_FINGER_RAD)
     if limit_frames is not None:   # (twist, flexion, abduction) -> axis-angle: F^T c
         fingers = np.einsum("jck,bjc->bjk", np.asarray(limit_frames)[1:], comp)
@@ -147,7 +163,7 @@ def _unit_noise(frames: int, rng: np.random.Generator, limit_frames: np.ndarray 
     dp = np.concatenate([rng.normal(0, NOISE_GLOBAL_RAD, (frames, 3)),
                          fingers.reshape(frames, 45)], 1)
     dt = rng.normal(0, NOISE_TRANS_M, (frames, 3))
-    return dp, dt
+    return correlate(dp, corr), correlate(dt, corr)
 
 
 def ik_fit(hand, pose0: np.ndarray, trans0: np.ndarray, joints: np.ndarray,
@@ -174,12 +190,12 @@ def ik_fit(hand, pose0: np.ndarray, trans0: np.ndarray, joints: np.ndarray,
     return p.detach().numpy(), t.detach().numpy()
 
 
-def _perturb_joints(seqs, hand, noise_mm: float, seed: int):
+def _perturb_joints(seqs, hand, noise_mm: float, seed: int, corr: float = 0.0):
     """The ``joints`` noise model: per-joint voting noise, then IK; alpha (mm) by secant steps
     so that the mean start MPJPE is noise_mm (within ~1 %)."""
     rng = np.random.default_rng(seed)
     gt_j = [hand.joints(s.pose, s.trans) for s in seqs]
-    unit = [rng.normal(0, 1e-3, g.shape) for g in gt_j]       # 1 mm per axis
+    unit = [correlate(rng.normal(0, 1e-3, g.shape), corr) for g in gt_j]   # 1 mm per axis
 
     def start(alpha):
         out = [ik_fit(hand, s.pose, s.trans, g + alpha * u) for s, g, u in zip(seqs, gt_j, unit)]
@@ -196,20 +212,23 @@ def _perturb_joints(seqs, hand, noise_mm: float, seed: int):
 
 
 def perturb(seqs: list[GTSequence], hand, noise_mm: float, seed: int, model: str = "pose",
-            ) -> tuple[list[np.ndarray], list[np.ndarray], float]:
+            corr: float = 0.0) -> tuple[list[np.ndarray], list[np.ndarray], float]:
     """Noisy start poses and translations for every sequence; returns (poses, trans, alpha).
 
     ``alpha`` scales the unit noise so that the mean start MPJPE over all frames is noise_mm.
     ``model``: "pose" (parameter-space noise, default) or "joints" (per-joint voting noise of
-    alpha mm per axis, then IK; see ``NOISE_MODELS``).
+    alpha mm per axis, then IK; see ``NOISE_MODELS``). ``corr``: frame-to-frame correlation of
+    the noise (0 = independent frames, the default; ``correlate``).
     """
+    if not 0.0 <= corr < 1.0:
+        raise ValueError(f"noise correlation must be within [0, 1), got {corr}")
     if model not in NOISE_MODELS:
         raise ValueError(f"noise model must be one of {', '.join(NOISE_MODELS)}, got {model!r}")
     if model == "joints" and noise_mm > 0:
-        return _perturb_joints(seqs, hand, noise_mm, seed)
+        return _perturb_joints(seqs, hand, noise_mm, seed, corr)
     rng = np.random.default_rng(seed)
     lf = getattr(hand, "limit_frames", None)
-    unit = [_unit_noise(s.frames, rng, lf) for s in seqs]
+    unit = [_unit_noise(s.frames, rng, lf, corr) for s in seqs]
     gt_j = [hand.joints(s.pose, s.trans) for s in seqs]
     if noise_mm <= 0:
         return [s.pose.copy() for s in seqs], [s.trans.copy() for s in seqs], 0.0
@@ -297,15 +316,14 @@ class Evaluator:
     """Holds the data, the hand and the noisy start, so several configs share them."""
 
     def __init__(self, seqs: list[GTSequence], hand, noise_mm: float = PAPER_NET_ONLY_MPJPE_MM,
-                 seed: int = 0, noise_model: str = "pose") -> None:
+                 seed: int = 0, noise_model: str = "pose", noise_corr: float = 0.0) -> None:
         if not seqs:
             raise ValueError("no sequences to evaluate")
         if hasattr(hand, "with_convention"):
             hand = hand.with_convention(detect_convention(seqs[0], hand))
         self.seqs, self.hand, self.noise_mm, self.seed = seqs, hand, noise_mm, seed
         self.start_pose, self.start_trans, self.alpha = perturb(seqs, hand, noise_mm, seed,
-                                                                noise_model)
-        self.meshes = [[M.MeshQuery(v, s.faces) for v in s.obj_vertices] for s in seqs]
+                                                                noise_model, noise_corr)
         self.gt = [hand.posed(s.pose, s.trans) for s in seqs]
         self._before = [self._metrics(i, self.start_pose[i], self.start_trans[i])
                         for i in range(len(seqs))]
@@ -313,47 +331,95 @@ class Evaluator:
     def _metrics(self, i: int, pose: np.ndarray, trans: np.ndarray) -> M.HandMetrics:
         j, v = self.hand.posed(pose, trans)
         gj, gv = self.gt[i]
-        return M.hand_metrics(j, gj, v, gv, self.meshes[i])
+        return M.hand_metrics(j, gj, v, gv, self.meshes(i))
 
-    def run(self, config: ForceOptConfig) -> EvalReport:
+    def meshes(self, i: int) -> list[M.MeshQuery]:
+        """Sequence i's per-frame object meshes, built on demand: each holds an Open3D
+        raycasting scene, and a process cannot hold more than about a thousand of them (it
+        crashes), so only one sequence's are alive at a time."""
+        s = self.seqs[i]
+        return [M.MeshQuery(v, s.faces) for v in s.obj_vertices]
+
+    def run(self, config: ForceOptConfig, progress=None, streaming: bool = False) -> EvalReport:
+        """Refine every sequence with ``config``; ``progress(frames)`` after each sequence.
+
+        ``streaming``: frame by frame through ``StreamingRefiner`` (near-live use) instead of
+        one batched optimisation per sequence."""
         after, per, secs, frames = [], [], 0.0, 0
         for i, s in enumerate(self.seqs):
             t = time.perf_counter()
-            res = refine(self.hand, self.start_pose[i], self.start_trans[i],
-                         ObjectBatch(s.obj_vertices, s.faces),
-                         s.forces if config.mode == "tactile" else None, config)
+            forces = s.forces if config.mode == "tactile" else None
+            if streaming:
+                res = _stream(self.hand, config, self.start_pose[i], self.start_trans[i], s,
+                              forces)
+            else:
+                res = refine(self.hand, self.start_pose[i], self.start_trans[i],
+                             ObjectBatch(s.obj_vertices, s.faces), forces, config)
             secs += time.perf_counter() - t
             frames += s.frames
             m = self._metrics(i, res.pose, res.trans)
             after.append(m)
             per.append({"name": s.name, "frames": s.frames, "before": self._before[i].summary(),
                         "after": m.summary()})
+            if progress:
+                progress(s.frames)
         return EvalReport(_pooled(self._before), _pooled(after), 1000.0 * secs / frames, frames,
                           len(self.seqs), config.mode, config.pairs, self.noise_mm, self.alpha,
                           self.seed, config.to_dict(), per)
 
 
+def _stream(hand, config, pose, trans, seq: GTSequence, forces):
+    """One sequence through StreamingRefiner; the results stacked like a batched refine."""
+    r = StreamingRefiner(hand, config)
+    out = [r.step(pose[k], trans[k], seq.obj_vertices[k], seq.faces,
+                  None if forces is None else forces[k]) for k in range(seq.frames)]
+    return replace(out[-1], pose=np.concatenate([o.pose for o in out]),
+                   trans=np.concatenate([o.trans for o in out]), frames=seq.frames)
+
+
 def evaluate(data: str | Path, config: ForceOptConfig | None = None,
              noise_mm: float = PAPER_NET_ONLY_MPJPE_MM, seed: int = 0, hand=None,
              max_sequences: int | None = None, max_frames: int | None = None,
-             noise_model: str = "pose") -> EvalReport:
-    """Load, perturb, refine and report (the ``capture eval refine`` core)."""
+             noise_model: str = "pose", progress=None, noise_corr: float = 0.0,
+             streaming: bool = False) -> EvalReport:
+    """Load, perturb, refine and report (the ``capture eval refine`` core).
+
+    ``progress``: an object with ``total(frames)`` (called once the data is loaded, before the
+    noisy start is drawn, which takes minutes for the ``joints`` model), ``note(text)`` and
+    ``update(frames)`` (per sequence refined), e.g. a progress bar. ``noise_corr``: the start
+    noise's frame-to-frame correlation; ``streaming``: refine frame by frame (StreamingRefiner)."""
     cfg = (config or ForceOptConfig()).validate()
     seqs = load_gt_dataset(data, max_sequences, max_frames)
-    hand = hand or default_hand()
-    return Evaluator(seqs, hand, noise_mm, seed, noise_model).run(cfg)
+    ev = _prepared(seqs, hand or default_hand(), noise_mm, seed, noise_model, noise_corr,
+                   progress, 1)
+    return ev.run(cfg, progress.update if progress else None, streaming)
+
+
+def _prepared(seqs, hand, noise_mm, seed, noise_model, noise_corr, progress, runs: int
+              ) -> "Evaluator":
+    if progress:
+        progress.total(runs * sum(s.frames for s in seqs))
+        progress.note(f"drawing the noisy start ({noise_model} model)")
+    ev = Evaluator(seqs, hand, noise_mm, seed, noise_model, noise_corr)
+    if progress:
+        progress.note("")
+    return ev
 
 
 def ablation(data: str | Path, config: ForceOptConfig | None = None,
              noise_mm: float = PAPER_NET_ONLY_MPJPE_MM, seed: int = 0, hand=None,
              max_sequences: int | None = None, max_frames: int | None = None,
-             variants: dict | None = None, noise_model: str = "pose") -> dict[str, EvalReport]:
-    """The paper's ablation table on the same data and noisy start."""
+             variants: dict | None = None, noise_model: str = "pose", progress=None,
+             noise_corr: float = 0.0) -> dict[str, EvalReport]:
+    """The paper's ablation table on the same data and noisy start (``progress`` as in
+    ``evaluate``, over all variants)."""
     base = (config or ForceOptConfig()).validate()
     seqs = load_gt_dataset(data, max_sequences, max_frames)
-    ev = Evaluator(seqs, hand or default_hand(), noise_mm, seed, noise_model)
-    return {name: ev.run(replace(base, **kw).validate())
-            for name, kw in (variants or ABLATION_VARIANTS).items()}
+    variants = variants or ABLATION_VARIANTS
+    ev = _prepared(seqs, hand or default_hand(), noise_mm, seed, noise_model, noise_corr,
+                   progress, len(variants))
+    return {name: ev.run(replace(base, **kw).validate(), progress.update if progress else None)
+            for name, kw in variants.items()}
 
 
 def default_hand():

@@ -68,6 +68,7 @@ class HotHandForward:
         self.taxel_region = torch.as_tensor(reg)
         self.limit_frames = f64(model.joint_limits.frames).numpy()            # (16, 3, 3)
         self.twist_axes = torch.as_tensor(self.limit_frames[1:, 0].copy())    # (15, 3)
+        self._limit_cache: dict = {}
         from scipy.spatial import cKDTree
 
         self.vertex_taxel = torch.as_tensor(
@@ -88,12 +89,16 @@ class HotHandForward:
 
     def limit_loss(self, pose: torch.Tensor) -> torch.Tensor:
         """(B,) the hand model's joint-limit violation (radians^2) for a (B, 48) pose."""
-        lim = self.model.joint_limits
-        a = torch.einsum("jck,bjk->bjc", torch.as_tensor(self.limit_frames).to(pose),
-                         pose.reshape(pose.shape[0], 16, 3))
-        lo, hi = lim.lo.to(a), lim.hi.to(a)
-        lo = torch.where(torch.isfinite(lo), lo, torch.full_like(lo, -1e6))
-        hi = torch.where(torch.isfinite(hi), hi, torch.full_like(hi, 1e6))
+        key = pose.dtype
+        if key not in self._limit_cache:   # constants, converted once per dtype
+            lim = self.model.joint_limits
+            lo, hi = lim.lo.to(key), lim.hi.to(key)
+            self._limit_cache[key] = (
+                torch.as_tensor(self.limit_frames).to(key),
+                torch.where(torch.isfinite(lo), lo, torch.full_like(lo, -1e6)),
+                torch.where(torch.isfinite(hi), hi, torch.full_like(hi, 1e6)))
+        F, lo, hi = self._limit_cache[key]
+        a = torch.einsum("jck,bjk->bjc", F, pose.reshape(pose.shape[0], 16, 3))
         return (torch.relu(lo - a) ** 2 + torch.relu(a - hi) ** 2).sum((1, 2))
 
     # ---- kinematics ---------------------------------------------------------------------

@@ -15,6 +15,10 @@ Neighbours come from one KD-tree over all frames' object vertices (each frame sh
 along x, so one query serves the whole batch), refreshed every ``refresh_every`` iterations;
 in between, the iteration is pure tensor maths with no Python loop over frames or pairs.
 
+L_o's metric (``prior``): by default the Mahalanobis distance of the visual net's error model
+(``NET_SIGMA_*``), with the optimisation variables whitened by it so that Adam's steps scale with
+each component's expected error; ``prior="paper"``: plain radians (``prior_parameterisation``).
+
 Contact keypoints (``contact_keypoints``, tactile mode): the keypoint of a region with force is
 the force-weighted centroid of its taxels on the posed skin (where the region touches), so E
 pulls a point onto the object that lies on it at the true pose; other regions keep the mean of
@@ -39,6 +43,15 @@ import torch
 from . import energies as en
 
 MODES = ("tactile", "fixed", "off")
+PRIORS = ("net", "paper")
+NET_SIGMA_TRANS_M = 0.005
+NET_SIGMA_GLOBAL_RAD = 0.05
+NET_SIGMA_FINGER_RAD = (0.03, 0.15, 0.05)
+"""The error model of the visual net's hand pose (one standard deviation): translation per axis
+(metres), global rotation per axis (radians), and each finger joint's (twist, flexion,
+abduction) components (radians) in the joint's anatomical frame - a net's finger errors are
+mostly flexion. L_o's default metric (``prior="net"``) and the evaluation's noise model
+(recon.eval_refine) both use it; with a trained net, set them from its validation errors."""
 PAIRS = ("keypoints", "vertices")
 _SHIFT_M = 1000.0  # x offset between frames in the shared KD-tree (>> any object size)
 
@@ -52,9 +65,9 @@ class ForceOptConfig:
     radius_m: float = 0.005         # ball-query radius R
     l_hat_m: float = en.L_HAT_M     # barrier threshold
     l_min_m: float = en.L_MIN_M     # clamp for kappa and the barrier's log
-    max_neighbours: int = 16        # ball query keeps the nearest <= this many vertices within R
+    max_neighbours: int = 4         # ball query keeps the nearest <= this many vertices within R
     inside_nearest: bool = True     # an inside hand point always pairs with its nearest vertex
-    force_reach_m: float = 0.03     # > radius: a point with force and no vertex within R pairs
+    force_reach_m: float = 0.05     # > radius: a point with force and no vertex within R pairs
                                     # with its nearest vertex up to this distance (0: off)
     fixed_force: float = 0.5        # fixed-M mode: M_j for regions near the object
     fixed_contact_m: float = 0.003  # fixed-M mode: "near" = keypoint within 3 mm of the object
@@ -66,25 +79,36 @@ class ForceOptConfig:
     contact_power: float = 1.0      # taxel weight = force ** contact_power
     lr: float = 2e-3
     iterations: int = 100
-    refresh_every: int = 10
+    refresh_every: int = 5
     limits: str = "model"           # L_r: "paper" (twist + |angle| > pi/2) or "model" (twist +
                                     # the hand model's anatomical joint limits)
     use_e: bool = True              # ablation switches
     use_b: bool = True
     use_lr: bool = True
     use_lo: bool = True
-    w_e: float = 1000.0             # per-term weights (the paper leaves them open; chosen on
+    w_e: float = 20000.0            # per-term weights (the paper leaves them open; chosen on
     w_b: float = 300.0              # development data, docs/force-optimisation.md)
     w_r: float = 1.0
-    w_o: float = 0.1
+    w_o: float = 0.01
     optimise_fingers: bool = True   # which parameters move
     optimise_global_rot: bool = True
     optimise_trans: bool = True
-    trans_unit_m: float = 0.1       # translation is optimised in these units (Adam step ~ lr)
+    trans_unit_m: float = 0.1       # prior "paper": translation is optimised (and counted in
+                                    # L_o) in these units (Adam step ~ lr)
+    prior: str = "net"              # L_o's metric: "net" = Mahalanobis with the visual net's
+                                    # error scales below, optimised in whitened units; "paper"
+                                    # = ||theta* - theta||^2 in radians (+ trans_unit_m)
+    prior_sigma_trans_m: float = NET_SIGMA_TRANS_M
+    prior_sigma_global_rad: float = NET_SIGMA_GLOBAL_RAD
+    prior_sigma_finger_rad: tuple[float, float, float] = NET_SIGMA_FINGER_RAD
+    prior_step: float = 10.0        # prior "net": one optimisation unit = prior_step sigmas
+                                    # (an Adam step moves ~ lr * prior_step sigmas)
     temporal_weight: float = 0.0    # optional smoothness between consecutive frames (off)
     detach_kappa: bool = False      # treat kappa as a constant per iteration
-    stream_iterations: int = 30     # iterations per frame of the streaming entry point (it
-                                    # starts from the previous frame's correction)
+    stream_iterations: int = 25     # iterations per frame of the streaming entry point (it
+                                    # starts from part of the previous frame's correction)
+    stream_carry: float = 0.5       # fraction of the previous correction it starts from
+                                    # (StreamingRefiner; 0 = cold start, 1 = all of it)
     threads: int | None = 1         # torch threads for the optimisation (small tensors: one
                                     # thread is as fast and immune to contention; None: torch's)
     dtype: str = "float32"
@@ -96,6 +120,13 @@ class ForceOptConfig:
             raise ValueError(f"pairs must be one of {', '.join(PAIRS)}, got {self.pairs!r}")
         if self.iterations < 0 or self.refresh_every < 1 or self.max_neighbours < 1:
             raise ValueError("iterations >= 0, refresh_every >= 1, max_neighbours >= 1 required")
+        if not 0.0 <= self.stream_carry <= 1.0:
+            raise ValueError("stream_carry must be within [0, 1]")
+        if self.prior not in PRIORS:
+            raise ValueError(f"prior must be one of {', '.join(PRIORS)}, got {self.prior!r}")
+        sig = (self.prior_sigma_trans_m, self.prior_sigma_global_rad, *self.prior_sigma_finger_rad)
+        if len(self.prior_sigma_finger_rad) != 3 or min(sig) <= 0 or self.prior_step <= 0:
+            raise ValueError("prior sigmas (3 finger components) and prior_step must be > 0")
         if self.limits not in ("paper", "model"):
             raise ValueError(f"limits must be 'paper' or 'model', got {self.limits!r}")
         if not 0 < self.l_min_m < self.l_hat_m or self.radius_m <= 0:
@@ -145,7 +176,7 @@ class RefineResult:
 
 
 # ---- object side ----------------------------------------------------------------------------
-def _normal_accumulator(vertices: np.ndarray, faces: np.ndarray):
+def normal_accumulator(vertices: np.ndarray, faces: np.ndarray):
     """Sparse (V, F) matrix summing face normals into vertex normals, with vertices at the same
     position (duplicated seams) sharing their sum."""
     from scipy.sparse import csr_matrix
@@ -163,14 +194,14 @@ def _normal_accumulator(vertices: np.ndarray, faces: np.ndarray):
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray, acc=None) -> np.ndarray:
     """Area-weighted unit vertex normals of a triangle mesh (outward for CCW faces).
 
-    ``vertices`` (V, 3) or (B, V, 3) sharing ``faces``; ``acc`` from ``_normal_accumulator``
+    ``vertices`` (V, 3) or (B, V, 3) sharing ``faces``; ``acc`` from ``normal_accumulator``
     (computed when not given). Vertices at the same position share their normal.
     """
     v = np.asarray(vertices, dtype=np.float64)
     single = v.ndim == 2
     v = v[None] if single else v
     f = np.asarray(faces, dtype=np.int64)
-    inc, key = acc if acc is not None else _normal_accumulator(v[0], f)
+    inc, key = acc if acc is not None else normal_accumulator(v[0], f)
     fn = np.cross(v[:, f[:, 1]] - v[:, f[:, 0]], v[:, f[:, 2]] - v[:, f[:, 0]])   # (B, F, 3)
     B, F = fn.shape[:2]
     summed = (inc @ fn.transpose(1, 0, 2).reshape(F, B * 3)).reshape(-1, B, 3)
@@ -184,10 +215,11 @@ class ObjectBatch:
 
     ``vertices``: list of B arrays (V_b, 3) metres (or a (B, V, 3) array); ``faces``: one (F, 3)
     array shared by all frames, a list of B, or None (no inside information: every hand point
-    is treated as outside).
+    is treated as outside). ``accumulator``: ``normal_accumulator(vertices[0], faces)`` when
+    the caller already has it (the same mesh topology frame after frame).
     """
 
-    def __init__(self, vertices, faces=None) -> None:
+    def __init__(self, vertices, faces=None, accumulator=None) -> None:
         from scipy.spatial import cKDTree
 
         verts = [np.asarray(v, dtype=np.float64).reshape(-1, 3) for v in vertices]
@@ -203,7 +235,7 @@ class ObjectBatch:
                 raise ValueError(f"{len(fl)} face arrays for {self.frames} frames")
             if shared and len(set(len(v) for v in verts)) == 1:
                 # one topology: the seam merge and the accumulator are shared, one sparse product
-                acc = _normal_accumulator(verts[0], faces)
+                acc = accumulator or normal_accumulator(verts[0], faces)
                 normals = list(vertex_normals(np.stack(verts), faces, acc))
             else:
                 normals = [vertex_normals(v, f) for v, f in zip(verts, fl)]
@@ -312,6 +344,36 @@ def contact_weights(forces: np.ndarray, has_force: np.ndarray, layout=None,
 
 
 # ---- the optimiser ----------------------------------------------------------------------------
+def prior_parameterisation(cfg: ForceOptConfig, hand, dtype=torch.float64
+                           ) -> tuple[torch.Tensor, float, float]:
+    """The optimisation variables (x_p (B, 16, 3), x_t (B, 3)) and L_o's metric.
+
+    Per joint j (0 = global rotation, then the 15 finger joints, MANO order): pose_j = pose0_j
+    + A_j x_p,j; trans = trans0 + t_unit x_t; L_o = ||c x_p||^2 + ||c x_t||^2.
+    Returns (A (16, 3, 3), t_unit metres, c).
+
+    ``prior="paper"``: A_j = I, t_unit = trans_unit_m, c = 1, so L_o = ||theta* - theta||^2 in
+    radians with translation in trans_unit_m units, and an Adam step moves ~lr radians.
+    ``prior="net"``: c x is the pose change in units of the net's error standard deviations
+    (global rotation and translation per axis; each finger joint per (twist, flexion,
+    abduction) component in its anatomical frame F_j, the hand's ``limit_frames``, identity
+    for hands without), so L_o is the Mahalanobis distance of that error model, and an Adam
+    step moves each component by ~lr * prior_step of its sigmas: a component the net gets right
+    to 0.03 rad moves 5x slower than one it gets wrong by 0.15 rad. c = prior_step.
+    """
+    if cfg.prior == "paper":
+        return torch.eye(3, dtype=dtype).expand(16, 3, 3).clone(), cfg.trans_unit_m, 1.0
+    s = cfg.prior_step
+    frames = getattr(hand, "limit_frames", None)
+    F = (np.asarray(frames, dtype=np.float64)[1:] if frames is not None
+         else np.broadcast_to(np.eye(3), (15, 3, 3)))
+    sig = np.asarray(cfg.prior_sigma_finger_rad, dtype=np.float64) * s
+    # rows of F_j are the joint's (twist, flexion, abduction) axes: axis-angle = F_j^T components
+    fingers = F.transpose(0, 2, 1) * sig[None, None, :]
+    A = np.concatenate([np.eye(3)[None] * cfg.prior_sigma_global_rad * s, fingers])
+    return torch.as_tensor(A, dtype=dtype), cfg.prior_sigma_trans_m * s, s
+
+
 def refine(hand: PoseForward, pose0, trans0, objects: ObjectBatch, forces=None,
            config: ForceOptConfig | None = None, init_pose=None, init_trans=None,
            layout=None, callback: Callable[[int, float], None] | None = None) -> RefineResult:
@@ -375,17 +437,25 @@ def _refine(hand, cfg, dtype, pose0, trans0, objects, forces, init_pose, init_tr
         if cfg.contact_keypoints and not use_vertices and hasattr(hand, "region_basis"):
             basis = hand.region_basis(contact_weights(f, per > 0, layout, cfg.contact_power))
 
-    x_pose = (_as_tensor(init_pose, dtype, (48,), "init_pose") if init_pose is not None
-              else p0.clone())
-    x_tr = ((_as_tensor(init_trans, dtype, (3,), "init_trans") - t0) / cfg.trans_unit_m
+    # optimisation variables: pose_j = p0_j + A_j x_p,j, trans = t0 + t_unit x_t,
+    # L_o = ||c x_p||^2 + ||c x_t||^2 (prior_parameterisation)
+    A_blk, t_unit, c_lo = prior_parameterisation(cfg, hand, dtype)
+    x_pose = torch.zeros_like(p0)
+    if init_pose is not None:
+        dp = (_as_tensor(init_pose, dtype, (48,), "init_pose") - p0).reshape(B, 16, 3)
+        x_pose = torch.linalg.solve(A_blk[None], dp[..., None])[..., 0].reshape(B, 48)
+    x_tr = ((_as_tensor(init_trans, dtype, (3,), "init_trans") - t0) / t_unit
             if init_trans is not None else torch.zeros_like(t0))
-    x_pose.requires_grad_(True)
-    x_tr.requires_grad_(True)
     move = torch.zeros(48, dtype=dtype)
     if cfg.optimise_global_rot:
         move[:3] = 1
     if cfg.optimise_fingers:
         move[3:] = 1
+    x_pose = (x_pose * move).requires_grad_(True)   # frozen entries stay at the prediction
+
+    def moving():   # (the multiply is skipped when everything moves: fewer autograd nodes)
+        return x_pose if cfg.optimise_global_rot and cfg.optimise_fingers else x_pose * move
+    x_tr.requires_grad_(True)
     params = []
     if cfg.optimise_global_rot or cfg.optimise_fingers:
         params.append(x_pose)
@@ -393,11 +463,15 @@ def _refine(hand, cfg, dtype, pose0, trans0, objects, forces, init_pose, init_tr
         params.append(x_tr)
     twist = torch.as_tensor(hand.twist_axes, dtype=dtype)
 
+    def current():
+        # elementwise, not a batched matmul, whose summation order can depend on the batch
+        # size: batch and frame-by-frame results must agree
+        x = moving().reshape(B, 16, 1, 3)
+        return p0 + (A_blk[None] * x).sum(-1).reshape(B, 48), t0 + x_tr * t_unit
+
     def points(pose, tr):
-        if basis is not None:
-            out = hand(pose, t0 + tr * cfg.trans_unit_m, use_vertices, basis=basis)
-        else:
-            out = hand(pose, t0 + tr * cfg.trans_unit_m, use_vertices)
+        kw = {} if basis is None else {"basis": basis}
+        out = hand(pose, tr, use_vertices, **kw)
         return out.vertices if use_vertices else out.keypoints
 
     history: list[float] = []
@@ -406,16 +480,15 @@ def _refine(hand, cfg, dtype, pose0, trans0, objects, forces, init_pose, init_tr
     flat = torch.as_tensor(objects.flat, dtype=dtype)
     state = None
     for it in range(iters + 1):
+        pose, tr = current()
+        pts = points(pose, tr)
         if it % cfg.refresh_every == 0 or state is None:
-            with torch.no_grad():
-                pts = points(x_pose, x_tr).detach().cpu().numpy()
-            state = _pairs(objects, pts, cfg, flat, point_force, dtype)
-        pose = p0 + (x_pose - p0) * move  # frozen entries stay at the prediction
-        pts = points(pose, x_tr)
-        terms = _loss_terms(pts, pose, x_tr, p0, state, twist, cfg, hand)
+            state = _pairs(objects, pts.detach().cpu().numpy(), cfg, flat, point_force, dtype)
+        lo = _prior(moving(), x_tr, c_lo)
+        terms = _loss_terms(pts, pose, lo, state, twist, cfg, hand)
         total = terms["total"].sum()
         if cfg.temporal_weight > 0 and B > 1:
-            th = torch.cat([pose, x_tr], 1)
+            th = torch.cat([pose, (tr - t0) / cfg.trans_unit_m], 1)
             total = total + cfg.temporal_weight * ((th[1:] - th[:-1]) ** 2).sum()
         history.append(float(total.detach()))
         if callback:
@@ -426,12 +499,11 @@ def _refine(hand, cfg, dtype, pose0, trans0, objects, forces, init_pose, init_tr
         total.backward()
         opt.step()
     with torch.no_grad():
-        pose = p0 + (x_pose - p0) * move
-        tr = t0 + x_tr * cfg.trans_unit_m
-        pts = points(pose, x_tr).cpu().numpy()
+        pose, tr = current()
+        pts = points(pose, tr).cpu().numpy()
         state = _pairs(objects, pts, cfg, flat, point_force, dtype)
-        terms = _loss_terms(torch.as_tensor(pts, dtype=dtype), pose, x_tr, p0, state, twist, cfg,
-                            hand)
+        terms = _loss_terms(torch.as_tensor(pts, dtype=dtype), pose,
+                            _prior(moving(), x_tr, c_lo), state, twist, cfg, hand)
     pose_out = pose.cpu().numpy().astype(np.float64)
     tr_out = tr.cpu().numpy().astype(np.float64)
     if iters == 0:  # nothing moved: hand back the prediction bit for bit
@@ -469,7 +541,13 @@ def _pairs(objects: ObjectBatch, pts: np.ndarray, cfg, flat, point_force, dtype)
             "n_pairs": np.bincount(b_i, minlength=B), "inside": torch.as_tensor(inside)}
 
 
-def _loss_terms(pts, pose, x_tr, p0, state, twist, cfg, hand) -> dict[str, torch.Tensor]:
+def _prior(x_pose, x_tr, c: float) -> torch.Tensor:
+    """L_o per frame in the optimisation variables (B, 48), (B, 3)."""
+    z = torch.zeros_like(x_pose[:, :1])
+    return en.prior_loss(c * x_pose, z) + en.prior_loss(c * x_tr, z)
+
+
+def _loss_terms(pts, pose, lo, state, twist, cfg, hand) -> dict[str, torch.Tensor]:
     B = pose.shape[0]
     diff = pts.reshape(-1, 3)[state["point"]] - state["v"]
     # a tiny epsilon keeps d|x|/dx finite when a point sits exactly on a vertex
@@ -482,8 +560,6 @@ def _loss_terms(pts, pose, x_tr, p0, state, twist, cfg, hand) -> dict[str, torch
     e = zero.index_add(0, state["frame"], en.relative_energy(l, k)) if cfg.use_e else zero
     b = zero.index_add(0, state["frame"], en.barrier(d, k, cfg.l_hat_m, cfg.l_min_m)) \
         if cfg.use_b else zero
-    B = pose.shape[0]
-    zero = torch.zeros(B, dtype=pose.dtype)
     if not cfg.use_lr:
         lr = zero
     elif cfg.limits == "model":
@@ -493,8 +569,7 @@ def _loss_terms(pts, pose, x_tr, p0, state, twist, cfg, hand) -> dict[str, torch
         lr = (tw * tw).sum(-1) + hand.limit_loss(pose)
     else:
         lr = en.twist_limit_loss(pose[:, 3:].reshape(B, 15, 3), twist)
-    lo = (en.prior_loss(pose, p0) + en.prior_loss(x_tr, torch.zeros_like(x_tr))) \
-        if cfg.use_lo else zero
+    lo = lo if cfg.use_lo else zero
     total = cfg.w_e * e + cfg.w_b * b + cfg.w_r * lr + cfg.w_o * lo
     return {"E": e, "B": b, "L_r": lr, "L_o": lo, "total": total}
 
@@ -503,8 +578,12 @@ def _loss_terms(pts, pose, x_tr, p0, state, twist, cfg, hand) -> dict[str, torch
 class StreamingRefiner:
     """Near-live refinement: one new frame at a time, warm-started from the previous result.
 
-    The previous frame's correction (refined minus predicted pose and translation) is applied
-    to the new prediction as the starting point; L_o still anchors to the new prediction.
+    A fraction ``stream_carry`` of the previous frame's correction (refined minus predicted
+    pose and translation) is applied to the new prediction as the starting point; L_o still
+    anchors to the new prediction. The right fraction is the frame-to-frame correlation of the
+    net's errors: 1 carries the whole correction (best when the errors persist), 0 starts every
+    frame from its prediction (best when they are independent, where a full carry-over adds the
+    previous frame's error to the new one: +26 % MPJPE instead of -15 % on development data).
     """
 
     def __init__(self, hand: PoseForward, config: ForceOptConfig | None = None, layout=None):
@@ -512,6 +591,7 @@ class StreamingRefiner:
         self.config = (config or ForceOptConfig()).validate()
         self.layout = layout
         self._corr: tuple[np.ndarray, np.ndarray] | None = None
+        self._acc: tuple | None = None   # (topology key, normal accumulator)
 
     def reset(self) -> None:
         self._corr = None
@@ -522,10 +602,18 @@ class StreamingRefiner:
 
         p0 = np.asarray(pose0, dtype=np.float64).reshape(1, 48)
         t0 = np.asarray(trans0, dtype=np.float64).reshape(1, 3)
-        init_p, init_t = (None, None) if self._corr is None else (p0 + self._corr[0],
-                                                                  t0 + self._corr[1])
+        c = self.config.stream_carry
+        init_p, init_t = (None, None) if self._corr is None or c == 0 else (
+            p0 + c * self._corr[0], t0 + c * self._corr[1])
         cfg = replace(self.config, iterations=self.config.stream_iterations, temporal_weight=0.0)
-        res = refine(self.hand, p0, t0, ObjectBatch([object_vertices], object_faces),
+        acc = None
+        if object_faces is not None:   # the seam merge depends on the topology only: reuse it
+            f = np.ascontiguousarray(object_faces)
+            key = (len(object_vertices), f.shape, hash(f.tobytes()))
+            if self._acc is None or self._acc[0] != key:
+                self._acc = (key, normal_accumulator(np.asarray(object_vertices), f))
+            acc = self._acc[1]
+        res = refine(self.hand, p0, t0, ObjectBatch([object_vertices], object_faces, acc),
                      None if force is None else np.asarray(force).reshape(1, 24, 48), cfg,
                      init_pose=init_p, init_trans=init_t, layout=self.layout)
         self._corr = (res.pose - p0, res.trans - t0)

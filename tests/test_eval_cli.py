@@ -90,6 +90,51 @@ def test_joints_noise_model_hits_target_and_is_seeded(_capture, small_hot):
     assert a["before"] == b["before"] and c["before"] != a["before"]
 
 
+def test_prior_choice_and_progress_bar(_capture, small_hot):
+    """--prior paper is the paper's plain L_o (a different result from the default net prior);
+    a progress bar in frames goes to stderr (stdout stays one JSON object) unless --quiet."""
+    args = ["eval", "refine", "--data", str(small_hot), "--noise-mm", "10", "--seed", "3",
+            "--iterations", "20", "--json"]
+    net = _capture(*args)
+    assert net.returncode == 0, net.stderr
+    assert "refine" in net.stderr and "4/4" in net.stderr and "frame" in net.stderr
+    paper = _capture(*args, "--prior", "paper", "--quiet")
+    assert paper.returncode == 0 and paper.stderr == ""
+    a, b = json.loads(net.stdout), json.loads(paper.stdout)
+    assert a["before"] == b["before"] and a["after"] != b["after"]
+    bad = _capture(*args, "--prior", "flat")
+    assert bad.returncode == 2 and "--prior must be net or paper" in bad.stderr
+
+
+def test_streaming_evaluation_and_correlated_noise(_capture, small_hot):
+    """--streaming refines frame by frame (the near-live path) from the same start as the
+    batch; --noise-corr draws a different, still calibrated start; bad values are refused."""
+    args = ["eval", "refine", "--data", str(small_hot), "--noise-mm", "10", "--seed", "3",
+            "--iterations", "20", "--json", "--quiet"]
+    batch = json.loads(_capture(*args).stdout)
+    stream = _capture(*args, "--streaming")
+    assert stream.returncode == 0, stream.stderr
+    st = json.loads(stream.stdout)
+    assert st["before"] == batch["before"] and st["frames"] == 4
+    assert st["after"] != batch["after"]
+    corr = json.loads(_capture(*args, "--noise-corr", "0.8").stdout)
+    assert corr["before"]["mpjpe_mm"] == pytest.approx(10.0, abs=0.05)
+    assert corr["before"] != batch["before"]
+    bad = _capture(*args, "--noise-corr", "1.0")
+    assert bad.returncode == 2 and "--noise-corr" in bad.stderr
+
+
+def test_correlated_noise_is_an_ar1_process():
+    from recon.eval_refine import correlate
+
+    x = np.random.default_rng(0).normal(size=(20000, 3))
+    y = correlate(x, 0.9)
+    assert np.allclose(y.std(0), 1.0, atol=0.05)
+    lag1 = (y[1:] * y[:-1]).mean(0) / y.var(0)
+    assert np.allclose(lag1, 0.9, atol=0.02)
+    assert correlate(x, 0.0) is x
+
+
 def test_refine_text_report(_capture, small_hot):
     r = _capture("eval", "refine", "--data", str(small_hot), "--mode", "fixed", "--iterations",
                  "10", "--max-frames", "2", "--noise-mm", "8")
@@ -145,3 +190,27 @@ def test_bad_options(_capture, tmp_path, args, needle):
 def test_no_subcommand(_capture):
     r = _capture("eval")
     assert r.returncode == 2 and "capture eval refine" in r.stderr
+
+
+def test_evaluation_of_more_frames_than_open3d_holds_scenes(tmp_path):
+    """1100 frames (Open3D crashes the process past ~1000 live raycasting scenes): the evaluator
+    scores them all, keeping only one sequence's object meshes alive. In a subprocess, so a crash fails the test."""
+    script = """
+import numpy as np, open3d as o3d
+from recon.eval_refine import Evaluator, GTSequence
+from recon.force_hand import HotHandForward
+m = o3d.geometry.TriangleMesh.create_sphere(0.04, 12)
+v, f = np.asarray(m.vertices) + [0.0, 0.0, -0.06], np.asarray(m.triangles)
+T = 50
+seqs = [GTSequence(f"s{k}", None, 1.0, np.zeros(3), np.zeros((T, 48)), np.zeros((T, 3)),
+                   np.zeros((T, 24, 48)), [v] * T, f) for k in range(22)]
+ev = Evaluator(seqs, HotHandForward.load(convention="model"), noise_mm=0.0)
+pd = np.concatenate([m.per_frame_pd_mm for m in ev._before])
+print(len(pd), pd.min(), pd.max())
+"""
+    r = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    frames, lo, hi = r.stdout.split()
+    # every frame scored against its own mesh: the same hand in the same ball everywhere
+    assert int(frames) == 1100 and 0.0 < float(lo) == float(hi)

@@ -147,8 +147,16 @@ def test_streaming_warm_start(box):
     r1 = s.step(pose[0], [0, 0, tz], v, f, region_force(TIP, 0.01)[0])
     r2 = s.step(pose[0], [0, 0, tz], v, f, region_force(TIP, 0.01)[0])
     d1, d2 = _tip_sd(hand, r1, q)[TIP], _tip_sd(hand, r2, q)[TIP]
-    assert d2 < d1   # the second frame starts from the first one's correction
+    assert abs(d2) < abs(d1)   # the second frame starts from the first one's correction
     assert r2.config["iterations"] == 30
+    # stream_carry = 0: every frame starts cold from its prediction (same input, same result)
+    cold = StreamingRefiner(hand, ForceOptConfig(stream_iterations=30, stream_carry=0.0))
+    c1 = cold.step(pose[0], [0, 0, tz], v, f, region_force(TIP, 0.01)[0])
+    c2 = cold.step(pose[0], [0, 0, tz], v, f, region_force(TIP, 0.01)[0])
+    assert np.array_equal(c1.pose, c2.pose) and np.array_equal(c1.trans, c2.trans)
+    assert np.allclose(c1.pose, r1.pose)
+    with pytest.raises(ValueError, match="stream_carry"):
+        ForceOptConfig(stream_carry=1.5).validate()
 
 
 def test_vertex_pairs_use_nearest_taxel_force(box):
@@ -171,6 +179,10 @@ def test_bad_config_and_inputs_are_rejected(box):
         ForceOptConfig(mode="magic").validate()
     with pytest.raises(ValueError, match="pairs"):
         ForceOptConfig(pairs="faces").validate()
+    with pytest.raises(ValueError, match="prior"):
+        ForceOptConfig(prior="flat").validate()
+    with pytest.raises(ValueError, match="sigmas"):
+        ForceOptConfig(prior_sigma_trans_m=0.0).validate()
     with pytest.raises(ValueError, match="tactile"):
         refine(ToyHand(), np.zeros((1, 48)), np.zeros((1, 3)), ObjectBatch([v], f), None)
     with pytest.raises(ValueError, match="frames|poses"):

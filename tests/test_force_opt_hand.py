@@ -147,3 +147,30 @@ def test_contact_keypoint_is_the_force_weighted_taxel_centroid(hands):
     others = np.arange(22) != j
     assert np.allclose(k[others], plain[others], atol=1e-12)
     assert not np.allclose(k[j], plain[j], atol=1e-4)
+
+
+def test_net_prior_is_the_mahalanobis_distance_of_the_error_model(hot_sample_seq, hands):
+    """prior="net": the reported L_o of a refined frame equals the pose change's Mahalanobis
+    distance under the net's error model (finger components in each joint's anatomical frame);
+    prior="paper": the plain squared change (radians, translation in trans_unit_m units)."""
+    from recon.eval_refine import load_gt_sequence, perturb
+    from recon.force_opt import ForceOptConfig, ObjectBatch, refine
+
+    _, fh = hands
+    hot = fh.with_convention("hot")
+    seq = load_gt_sequence(hot_sample_seq, max_frames=6)
+    p, t, _ = perturb([seq], hot, 10.0, seed=4)
+    F = hot.limit_frames[1:]
+    for prior in ("net", "paper"):
+        cfg = ForceOptConfig(prior=prior, iterations=15)
+        res = refine(hot, p[0], t[0], ObjectBatch(seq.obj_vertices, seq.faces), seq.forces, cfg)
+        dp, dt = res.pose - p[0], res.trans - t[0]
+        assert np.abs(dp).max() > 1e-3                       # it did move
+        if prior == "net":
+            comp = np.einsum("jck,bjk->bjc", F, dp[:, 3:].reshape(-1, 15, 3))
+            expect = (((dp[:, :3] / cfg.prior_sigma_global_rad) ** 2).sum(1)
+                      + ((comp / np.asarray(cfg.prior_sigma_finger_rad)) ** 2).sum((1, 2))
+                      + ((dt / cfg.prior_sigma_trans_m) ** 2).sum(1))
+        else:
+            expect = (dp ** 2).sum(1) + ((dt / cfg.trans_unit_m) ** 2).sum(1)
+        assert np.allclose(res.diagnostics["L_o"], expect, rtol=1e-3, atol=1e-9)

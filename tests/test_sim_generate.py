@@ -21,7 +21,7 @@ def run(tmp_path_factory):
 
     out = tmp_path_factory.mktemp("hotsim")
     cfg = SimConfig(categories=("box", "sponge", "plasticine"), sequences=3, frames=12, seed=7,
-                    width=160, height=100, occupancy_points=4000)
+                    width=160, height=100, occupancy_points=4000, protocol="full")
     res = generate(out, cfg, workers=1)
     return out, cfg, res
 
@@ -289,3 +289,29 @@ def test_cli_bad_input_one_line_error(tmp_path, args, msg):
     assert r.returncode != 0
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and msg in lines[0] and "internal error" not in lines[0]
+
+
+def test_hot_protocol_grasps_early_and_holds_to_the_end(hand):
+    """The default (HOT) protocol: contact within the first few frames, never released; the
+    full protocol approaches for longer and ends with the hand off the object."""
+    from recon.sim.generate import SimConfig, get_rig, object_for
+    from recon.sim.simulate import simulate_sequence
+
+    cfg = SimConfig(seed=11)
+    obj, _ = object_for(cfg, "bottle", 0)
+    rig = get_rig(cfg.hand)
+    seen = {}
+    for protocol in ("hot", "full"):
+        plan, frames = simulate_sequence(obj, rig, np.random.default_rng([11, 2, 0]), 50,
+                                         protocol=protocol)
+        touching = np.array([f.force.sum() > 0 for f in frames])
+        seen[protocol] = (plan, [f.phase for f in frames], touching)
+    plan, phases, touching = seen["hot"]
+    assert "release" not in phases and phases[0] == "approach" and phases[-1] == "hold"
+    assert phases.count("approach") <= 3
+    assert touching[-1] and touching.mean() > 0.75
+    _, phases_f, touching_f = seen["full"]
+    assert phases_f[-1] == "release" and phases_f.count("approach") >= 10
+    assert not touching_f[-1] and touching_f.mean() < touching.mean()
+    with pytest.raises(ValueError, match="protocol"):
+        SimConfig(protocol="bogus")

@@ -1,7 +1,8 @@
 """capture eval: evaluate the force-aware hand-pose optimisation on HOT-style data with GT.
 
   capture eval refine --data DIR [--noise-mm 13.6] [--mode tactile|fixed|off]
-                      [--pairs keypoints|vertices] [--seed S] [--noise-model pose|joints] [--json]
+                      [--pairs keypoints|vertices] [--seed S] [--noise-model pose|joints]
+                      [--prior net|paper] [--noise-corr RHO] [--streaming] [--json] [--quiet]
   capture eval ablation --data DIR      the paper's ablation table next to the paper's figures
 """
 from __future__ import annotations
@@ -29,6 +30,12 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--noise-model", default="pose",
                    help="pose (parameter noise, default) | joints (per-joint voting noise, "
                         "then IK, as the paper's net pipeline)")
+    p.add_argument("--noise-corr", type=float, default=0.0, metavar="RHO",
+                   help="frame-to-frame correlation of the start noise, 0 <= RHO < 1 "
+                        "(default 0: independent frames)")
+    p.add_argument("--prior", default=None,
+                   help="L_o's metric: net (the visual net's error model, default) | paper "
+                        "(||theta* - theta||^2 in radians)")
     p.add_argument("--iterations", type=int, default=None,
                    help="Adam iterations per frame (default: the config's 100)")
     p.add_argument("--max-sequences", type=int, default=None, metavar="N",
@@ -37,6 +44,7 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="use only the first N frames of each sequence")
     p.add_argument("--threads", type=int, default=None, help="torch threads")
     p.add_argument("--json", action="store_true", help="emit one JSON object")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -49,6 +57,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "off (no optimisation)")
     r.add_argument("--pairs", default="keypoints",
                    help="keypoints (22 region keypoints, default) | vertices (all hand vertices)")
+    r.add_argument("--streaming", action="store_true",
+                   help="refine frame by frame, warm-started (the near-live path) instead of "
+                        "batched per sequence")
     a = sub.add_parser("ablation", help="the paper's ablation table on this data",
                        description="full, w/o B, w/o E, w/o L_r, w/o L_o, fixed-M, all vertices, "
                                    "side by side with the paper's figures.")
@@ -65,6 +76,8 @@ def _config(args):
         kw["pairs"] = args.pairs
     if args.iterations is not None:
         kw["iterations"] = args.iterations
+    if args.prior is not None:
+        kw["prior"] = args.prior
     if args.threads:
         kw["threads"] = args.threads
     return ForceOptConfig(**kw)
@@ -83,6 +96,10 @@ def _check(args) -> None:
         raise CommandError("--noise-mm must be >= 0", 2)
     if args.noise_model not in ("pose", "joints"):
         raise CommandError(f"--noise-model must be pose or joints, got {args.noise_model!r}", 2)
+    if args.prior not in (None, "net", "paper"):
+        raise CommandError(f"--prior must be net or paper, got {args.prior!r}", 2)
+    if not 0.0 <= args.noise_corr < 1.0:
+        raise CommandError(f"--noise-corr must be within [0, 1), got {args.noise_corr}", 2)
     if args.iterations is not None and args.iterations < 0:
         raise CommandError("--iterations must be >= 0", 2)
     if not Path(args.data).is_dir():
@@ -105,17 +122,22 @@ def run(args) -> int:
     from recon import eval_refine as ev
 
     cfg = _config(args)
+    bar = _Progress(args.eval_command, disable=args.quiet)
     try:
         if args.eval_command == "refine":
             rep = ev.evaluate(args.data, cfg, args.noise_mm, args.seed,
                               max_sequences=args.max_sequences, max_frames=args.max_frames,
-                              noise_model=args.noise_model)
+                              noise_model=args.noise_model, progress=bar,
+                              noise_corr=args.noise_corr, streaming=args.streaming)
         else:
             reps = ev.ablation(args.data, cfg, args.noise_mm, args.seed,
                                max_sequences=args.max_sequences, max_frames=args.max_frames,
-                               noise_model=args.noise_model)
+                               noise_model=args.noise_model, progress=bar,
+                               noise_corr=args.noise_corr)
     except HotFormatError as e:
         raise CommandError(str(e)) from None
+    finally:
+        bar.close()
 
     if args.eval_command == "refine":
         if args.json:
@@ -131,7 +153,8 @@ def run(args) -> int:
         b, a = rep.before, rep.after
         print(f"{'change':8s} {_rel(b['mpjpe_mm'], a['mpjpe_mm']):>9s} "
               f"{_rel(b['pd_mm'], a['pd_mm']):>7s} {_rel(b['ciou_pct'], a['ciou_pct']):>7s}")
-        print(f"{rep.ms_per_frame:.1f} ms per frame (batched over each sequence)")
+        how = "streaming, frame by frame" if args.streaming else "batched over each sequence"
+        print(f"{rep.ms_per_frame:.1f} ms per frame ({how})")
         return 0
 
     if args.json:
@@ -152,6 +175,30 @@ def run(args) -> int:
         print(f"{name:14s} {_fmt(d['mpjpe_mm'])} {_fmt(d['pd_mm'])} {_fmt(d['ciou_pct'])} | "
               f"{'':6s} {_fmt(p[0])} {_fmt(p[1])} {_fmt(p[2])} | {ms}")
     return 0
+
+
+class _Progress:
+    """A tqdm bar on stderr (stdout stays clean for --json), in frames refined."""
+
+    def __init__(self, desc: str, disable: bool) -> None:
+        self.desc, self.disable, self.bar = desc, disable, None
+
+    def total(self, frames: int) -> None:
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=frames, unit="frame", desc=self.desc, disable=self.disable)
+
+    def note(self, text: str) -> None:
+        if self.bar is not None:
+            self.bar.set_postfix_str(text)
+
+    def update(self, frames: int) -> None:
+        if self.bar is not None:
+            self.bar.update(frames)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
 def _rel(before: float, after: float) -> str:

@@ -43,6 +43,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="also write one session file per sequence into DIR (sessions/hot_io)")
     p.add_argument("--fps", type=float, default=30.0,
                    help="frame rate given to the sessions' timestamps (default 30)")
+    p.add_argument("--protocol", choices=("hot", "full"), default="hot",
+                   help="phase layout: 'hot' = the HOT dataset's (short approach, grasp, squeeze, "
+                        "hold; no release; default), 'full' = also a long approach and a release")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -67,7 +70,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         cfg = SimConfig(categories=args.categories, sequences=args.sequences, frames=args.frames,
                         seed=args.seed, views=args.views, depth=not args.no_depth, width=w,
-                        height=h, occupancy_points=args.occupancy_points)
+                        height=h, occupancy_points=args.occupancy_points,
+                        protocol=args.protocol)
     except ValueError as e:
         raise CommandError(str(e)) from None
     from tqdm import tqdm

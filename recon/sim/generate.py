@@ -33,8 +33,14 @@ class SimConfig:
     occupancy_points: int = 100000
     objects_per_category: int = 5
     hand: str = "vitam-hand"
+    protocol: str = "hot"           # phase layout (recon.sim.grasp.PROTOCOLS)
 
     def __post_init__(self) -> None:
+        from .grasp import PROTOCOLS
+
+        if self.protocol not in PROTOCOLS:
+            raise ValueError(f"--protocol must be one of {', '.join(PROTOCOLS)}, got "
+                             f"{self.protocol!r}")
         self.categories = tuple(self.categories)
         bad = [c for c in self.categories if c not in CATEGORIES]
         if bad or not self.categories:
@@ -117,7 +123,7 @@ def run_job(job: Job, cfg: SimConfig, out: Path, rig=None) -> dict:
     rig = rig or get_rig(cfg.hand)
     obj, pc_ply = object_for(cfg, job.category, job.obj_index)
     rng = np.random.default_rng([cfg.seed, 2, job.index])
-    plan, frames = simulate_sequence(obj, rig, rng, cfg.frames)
+    plan, frames = simulate_sequence(obj, rig, rng, cfg.frames, protocol=cfg.protocol)
     t_sim = time.perf_counter() - t0
     c, s = normalisation(pc_ply)
     lay = default_layout()

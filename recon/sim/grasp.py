@@ -9,7 +9,10 @@ approach (hand open, ~6-10 cm from the object, with a lateral and rotational per
 decays) -> close (fingers close one after the other, each stopping at first contact) ->
 squeeze (each finger presses to a target overlap from a target force via Hertz; the palm moves
 in) -> hold (pose frozen; optional lift of hand and object together) -> release (fingers open,
-hand retreats). Finger flexion is one scalar s per finger mapped onto its three joints through
+hand retreats; protocol "full" only). Protocol "hot" (the default) follows the HOT dataset's
+acquisition (paper sec. 5.1: the hand is placed near the object, open and slightly perturbed,
+then moves in and grasps): a short approach and no release, so that, as in the real HOT sample,
+the hand touches the object from the first few frames on. Finger flexion is one scalar s per finger mapped onto its three joints through
 flexion axes found numerically from the rest skeleton, so the code does not depend on a joint
 axis convention.
 """
@@ -194,8 +197,15 @@ class GraspPlan:
         return "release", 1.0
 
 
-def make_plan(obj, rng: np.random.Generator, n_frames: int) -> GraspPlan:
-    """Draw a grasp plan for ``obj`` (a SimObject)."""
+PROTOCOLS = ("hot", "full")
+"""Phase layouts: "hot" = approach (6 %), close, squeeze, hold to the end (no release), as the
+HOT dataset records; "full" = approach (22 %), close, squeeze, hold, release (20 %)."""
+
+
+def make_plan(obj, rng: np.random.Generator, n_frames: int, protocol: str = "hot") -> GraspPlan:
+    """Draw a grasp plan for ``obj`` (a SimObject); ``protocol`` picks the phase layout."""
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
     ext = obj.extent
     tall = ext[2] > 1.3 * max(ext[0], ext[1])
     if obj.category in ("box", "sponge"):
@@ -220,11 +230,17 @@ def make_plan(obj, rng: np.random.Generator, n_frames: int) -> GraspPlan:
         fdir = _unit(np.cos(ang) * side + np.sin(ang) * _unit(np.cross(d, side)))
     fdir = _unit(fdir - (fdir @ d) * d)
     T = int(n_frames)
-    a = max(2, int(round(0.22 * T)))
-    b = a + max(3, int(round(0.22 * T)))
-    c = b + max(2, int(round(0.2 * T)))
-    dd = c + max(1, int(round(0.16 * T)))
-    dd = min(dd, T - 1)
+    if protocol == "hot":
+        a = max(2, int(round(0.06 * T)))
+        b = a + max(3, int(round(0.22 * T)))
+        c = b + max(2, int(round(0.24 * T)))
+        dd = T                  # hold to the end: no release
+    else:
+        a = max(2, int(round(0.22 * T)))
+        b = a + max(3, int(round(0.22 * T)))
+        c = b + max(2, int(round(0.2 * T)))
+        dd = c + max(1, int(round(0.16 * T)))
+        dd = min(dd, T - 1)
     soft = not obj.material.rigid
     return GraspPlan(
         n_frames=T, approach_dir=d, finger_dir=fdir,

@@ -151,9 +151,12 @@ class HandSolver:
 
 
 def simulate_sequence(obj: SimObject, rig: HandRig, rng: np.random.Generator, n_frames: int,
-                      plan: GraspPlan | None = None) -> tuple[GraspPlan, list[FrameGT]]:
-    """Simulate one grasp of ``obj``. Returns the plan and the per-frame ground truth."""
-    plan = plan or make_plan(obj, rng, n_frames)
+                      plan: GraspPlan | None = None, protocol: str = "hot"
+                      ) -> tuple[GraspPlan, list[FrameGT]]:
+    """Simulate one grasp of ``obj``. Returns the plan and the per-frame ground truth.
+
+    ``protocol``: the phase layout of a drawn plan (recon.sim.grasp.PROTOCOLS)."""
+    plan = plan or make_plan(obj, rng, n_frames, protocol)
     state = ObjectState(obj)
     solver = HandSolver(rig, plan, state)
     d = plan.approach_dir
