@@ -583,7 +583,7 @@ class StreamingRefiner:
     anchors to the new prediction. The right fraction is the frame-to-frame correlation of the
     net's errors: 1 carries the whole correction (best when the errors persist), 0 starts every
     frame from its prediction (best when they are independent, where a full carry-over adds the
-    previous frame's error to the new one: +26 % MPJPE instead of -15 % on development data).
+    previous frame's error to the new one: +34 % MPJPE instead of -16 % on development data).
     """
 
     def __init__(self, hand: PoseForward, config: ForceOptConfig | None = None, layout=None):
