@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from calib.bench import BenchGlove
+from _tap_session import write_tap_session
 from conftest import assert_one_line_error, run_capture
 from drivers.glove_convert import GloveCalibration, default_calibration
 from drivers.glove_layout import default_layout
@@ -218,56 +219,6 @@ def test_extrinsics_table_plane_from_camera_and_points(tmp_path):
 
 
 # ---- sync --------------------------------------------------------------------------------------------
-def write_tap_session(path, offset_s, seed=0, T=12.0, taps=4):
-    """A session of fingertip taps on a table: glove frames (index_finger3 pressed, raw counts
-    through the default calibration) stamped ``offset_s`` early, and camera point clouds
-    (camera 0.6 m above a tilted table) at true time."""
-    from sessions.writer import SessionWriter, WriterConfig
-
-    rng = np.random.default_rng(seed)
-    cal = default_calibration()
-    t_on = np.linspace(1.5, T - 2.5, taps) + rng.uniform(-0.3, 0.3, taps)
-    dur = rng.uniform(0.2, 0.5, taps)
-
-    def contact(t):
-        return np.any((t[:, None] >= t_on) & (t[:, None] <= t_on + dur), axis=1)
-
-    def height(t):
-        h = np.full(len(t), 0.06)
-        for s, d in zip(t_on, dur):
-            h = np.minimum(h, np.where(t < s, 0.15 * (s - t), 0.15 * (t - s - d)).clip(0, 0.06))
-            h[(t >= s) & (t <= s + d)] = 0.0
-        return h
-
-    t0 = 10_000_000_000
-    tg = np.arange(0, T, 0.025)
-    F = np.zeros((len(tg), 24, 48))
-    cells = LAYOUT.cells[LAYOUT.region_taxels("index_finger3")]
-    F[np.ix_(contact(tg), cells[:, 0], cells[:, 1])] = 30.0
-    raw = cal.raw_from_force(F).astype(float) + rng.normal(0, 1.5, F.shape)
-    raw = np.clip(np.rint(raw), 0, 4095).astype(np.uint16)
-    raw[:, ~LAYOUT.connected] = 0
-    tc = np.arange(0, T, 1 / 30)
-    # world -> camera: camera 0.6 m above the table, looking down, tilted 25 deg about x
-    a = np.radians(25)
-    R = np.array([[1, 0, 0], [0, -np.cos(a), -np.sin(a)], [0, np.sin(a), -np.cos(a)]])
-    R_cw = R.T
-    cam_pos = np.array([0.0, -0.25, 0.6])
-    table = np.c_[rng.uniform(-0.4, 0.4, (4000, 2)), np.zeros(4000)]
-    clouds = []
-    for h in height(tc):
-        finger = np.c_[rng.uniform(-0.01, 0.01, (300, 2)), h + rng.uniform(0, 0.02, 300)]
-        pts = np.concatenate([table, finger]) + rng.normal(0, 0.0007, (4300, 3))
-        clouds.append(((pts - cam_pos) @ R_cw.T).astype(np.float32))
-    w = SessionWriter(path, camera_kind="points", points_frame="camera",
-                      config=WriterConfig(swmr=False))
-    w.append_glove(raw, t0 + np.rint((tg - offset_s) * 1e9).astype(np.int64), np.arange(len(tg)))
-    tcn = t0 + np.rint(tc * 1e9).astype(np.int64)
-    w.append_points(clouds, tcn, tcn, np.arange(len(tc)))
-    w.close(final={})
-    return path
-
-
 def test_sync_session_recovers_offset_and_writes_it(tmp_path):
     from calib.files import TimeOffset
     from calib.time_sync import sync_session
