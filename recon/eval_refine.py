@@ -328,10 +328,11 @@ class Evaluator:
         self._before = [self._metrics(i, self.start_pose[i], self.start_trans[i])
                         for i in range(len(seqs))]
 
-    def _metrics(self, i: int, pose: np.ndarray, trans: np.ndarray) -> M.HandMetrics:
+    def _metrics(self, i: int, pose: np.ndarray, trans: np.ndarray, meshes=None
+                 ) -> M.HandMetrics:
         j, v = self.hand.posed(pose, trans)
         gj, gv = self.gt[i]
-        return M.hand_metrics(j, gj, v, gv, self.meshes(i))
+        return M.hand_metrics(j, gj, v, gv, self.meshes(i) if meshes is None else meshes)
 
     def meshes(self, i: int) -> list[M.MeshQuery]:
         """Sequence i's per-frame object meshes, built on demand: each holds an Open3D
@@ -345,27 +346,38 @@ class Evaluator:
 
         ``streaming``: frame by frame through ``StreamingRefiner`` (near-live use) instead of
         one batched optimisation per sequence."""
-        after, per, secs, frames = [], [], 0.0, 0
+        return self.run_all([config], progress, streaming)[0]
+
+    def run_all(self, configs: list[ForceOptConfig], progress=None, streaming: bool = False
+                ) -> list[EvalReport]:
+        """``run`` for several configs, sequence by sequence, so each sequence's meshes are
+        built once for all of them (~13 ms a mesh: as long as refining the frame)."""
+        after = [[] for _ in configs]
+        per = [[] for _ in configs]
+        secs = [0.0] * len(configs)
         for i, s in enumerate(self.seqs):
-            t = time.perf_counter()
-            forces = s.forces if config.mode == "tactile" else None
-            if streaming:
-                res = _stream(self.hand, config, self.start_pose[i], self.start_trans[i], s,
-                              forces)
-            else:
-                res = refine(self.hand, self.start_pose[i], self.start_trans[i],
-                             ObjectBatch(s.obj_vertices, s.faces), forces, config)
-            secs += time.perf_counter() - t
-            frames += s.frames
-            m = self._metrics(i, res.pose, res.trans)
-            after.append(m)
-            per.append({"name": s.name, "frames": s.frames, "before": self._before[i].summary(),
-                        "after": m.summary()})
-            if progress:
-                progress(s.frames)
-        return EvalReport(_pooled(self._before), _pooled(after), 1000.0 * secs / frames, frames,
-                          len(self.seqs), config.mode, config.pairs, self.noise_mm, self.alpha,
-                          self.seed, config.to_dict(), per)
+            meshes = self.meshes(i)
+            for c, config in enumerate(configs):
+                t = time.perf_counter()
+                forces = s.forces if config.mode == "tactile" else None
+                if streaming:
+                    res = _stream(self.hand, config, self.start_pose[i], self.start_trans[i], s,
+                                  forces)
+                else:
+                    res = refine(self.hand, self.start_pose[i], self.start_trans[i],
+                                 ObjectBatch(s.obj_vertices, s.faces), forces, config)
+                secs[c] += time.perf_counter() - t
+                m = self._metrics(i, res.pose, res.trans, meshes)
+                after[c].append(m)
+                per[c].append({"name": s.name, "frames": s.frames,
+                               "before": self._before[i].summary(), "after": m.summary()})
+                if progress:
+                    progress(s.frames)
+        frames = sum(s.frames for s in self.seqs)
+        return [EvalReport(_pooled(self._before), _pooled(after[c]), 1000.0 * secs[c] / frames,
+                           frames, len(self.seqs), config.mode, config.pairs, self.noise_mm,
+                           self.alpha, self.seed, config.to_dict(), per[c])
+                for c, config in enumerate(configs)]
 
 
 def _stream(hand, config, pose, trans, seq: GTSequence, forces):
@@ -374,7 +386,10 @@ def _stream(hand, config, pose, trans, seq: GTSequence, forces):
     out = [r.step(pose[k], trans[k], seq.obj_vertices[k], seq.faces,
                   None if forces is None else forces[k]) for k in range(seq.frames)]
     return replace(out[-1], pose=np.concatenate([o.pose for o in out]),
-                   trans=np.concatenate([o.trans for o in out]), frames=seq.frames)
+                   trans=np.concatenate([o.trans for o in out]), frames=seq.frames,
+                   diagnostics={k: np.concatenate([o.diagnostics[k] for o in out])
+                                for k in out[-1].diagnostics},
+                   seconds=sum(o.seconds for o in out))
 
 
 def evaluate(data: str | Path, config: ForceOptConfig | None = None,
@@ -418,8 +433,9 @@ def ablation(data: str | Path, config: ForceOptConfig | None = None,
     variants = variants or ABLATION_VARIANTS
     ev = _prepared(seqs, hand or default_hand(), noise_mm, seed, noise_model, noise_corr,
                    progress, len(variants))
-    return {name: ev.run(replace(base, **kw).validate(), progress.update if progress else None)
-            for name, kw in variants.items()}
+    reps = ev.run_all([replace(base, **kw).validate() for kw in variants.values()],
+                      progress.update if progress else None)
+    return dict(zip(variants, reps))
 
 
 def default_hand():
