@@ -22,8 +22,8 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
-from drivers.glove_convert import (CalibrationError, GloveCalibration, raw_to_voltage,
-                                   voltage_to_force)
+from drivers.errors import CalibrationError
+from drivers.glove_convert import GloveCalibration, raw_to_voltage, voltage_to_force
 from drivers.glove_layout import GloveLayout, default_layout
 from drivers.glove_spec import SAMPLE_MASK
 

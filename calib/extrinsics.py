@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from drivers.glove_convert import CalibrationError
+from drivers.errors import CalibrationError
 
 from .files import Extrinsics
 

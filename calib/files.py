@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.glove_convert import CalibrationError, GloveCalibration, atomic_write_text, check_format_header
+from drivers.errors import CalibrationError
+from drivers.glove_convert import GloveCalibration, atomic_write_text, check_format_header
 
 EXTRINSICS_FORMAT = "vitam-extrinsics"
 EXTRINSICS_MAJOR = 1

@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from drivers.glove_convert import (Block, CalibrationError, GloveCalibration, force_to_voltage,
-                                   raw_to_voltage)
+from drivers.errors import CalibrationError, first_line
+from drivers.glove_convert import Block, GloveCalibration, force_to_voltage, raw_to_voltage
 from drivers.glove_layout import GloveLayout, default_layout
 from drivers.glove_spec import ADC_MAX, V_FULL_SCALE
 
@@ -224,7 +224,7 @@ def load_steps_file(path) -> list[LoadStep]:
                 i += 1
     except (OSError, ValueError, KeyError, EOFError) as e:
         raise CalibrationError(f"cannot read load recording {path}: "
-                               f"{str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+                               f"{first_line(e)}") from None
     if not steps:
         raise CalibrationError(f"{path}: not a load recording (needs arrays 'raw' and 'load')")
     return steps

@@ -25,7 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.glove_convert import CalibrationError, GloveCalibration
+from drivers.errors import CalibrationError
+from drivers.glove_convert import GloveCalibration
 from drivers.glove_layout import GloveLayout, default_layout
 
 SIZE_PER_BETA0 = 0.04

@@ -21,7 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from drivers.glove_convert import CalibrationError, GloveCalibration
+from drivers.errors import CalibrationError
+from drivers.glove_convert import GloveCalibration
 from drivers.glove_layout import GloveLayout, default_layout
 from drivers.glove_spec import ADC_MAX, COLS, ROWS, SAMPLE_MASK, V_FULL_SCALE
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from drivers.glove_convert import CalibrationError
+from drivers.errors import CalibrationError
 
 
 class SyncError(CalibrationError):

@@ -12,6 +12,8 @@ import importlib
 import pkgutil
 import sys
 
+from drivers.errors import first_line
+
 from . import commands as _commands_pkg
 
 EPILOG = """\
@@ -86,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as e:  # one clear line, never a traceback (unless --debug)
         if args.debug:
             raise
-        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        msg = first_line(e)
         known = _is_user_error(e)
         prefix = "error" if known else f"internal error ({type(e).__name__})"
         print(f"capture {args.command}: {prefix}: {msg}", file=sys.stderr)

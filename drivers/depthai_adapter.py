@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from .device import DeviceError, DeviceLost, DeviceNotFound
+from .errors import first_line
 
 TELEMETRY_ENV = {
     "DEPTHAI_TELEMETRY": "0",
@@ -284,7 +285,7 @@ class OakStream:
                 self.device = dai.Device()
         except Exception as e:
             what = f"OAK device {self.device_id!r}" if self.device_id else "an OAK device"
-            raise DeviceNotFound(f"cannot open {what}: {_first_line(e)}") from None
+            raise DeviceNotFound(f"cannot open {what}: {first_line(e)}") from None
         try:
             self._build_and_start()
         except DeviceError:
@@ -292,7 +293,7 @@ class OakStream:
             raise
         except Exception as e:
             self.close()
-            raise DeviceError(f"OAK pipeline failed to start: {_first_line(e)}") from None
+            raise DeviceError(f"OAK pipeline failed to start: {first_line(e)}") from None
         return self
 
     def _build_and_start(self) -> None:
@@ -370,7 +371,7 @@ class OakStream:
                                        "width": int(s.width), "height": int(s.height),
                                        "K": K.tolist()}
         except Exception as e:
-            out["depth_intrinsics_error"] = _first_line(e)
+            out["depth_intrinsics_error"] = first_line(e)
         cams = {}
         for name in ("CAM_A", "CAM_B", "CAM_C"):
             sk = getattr(sock, name)
@@ -422,7 +423,7 @@ class OakStream:
         try:
             msg = q.get(timedelta(seconds=timeout_s))
         except Exception as e:
-            raise DeviceLost(f"OAK device {self.device_id or ''} lost: {_first_line(e)}".replace(
+            raise DeviceLost(f"OAK device {self.device_id or ''} lost: {first_line(e)}".replace(
                 "  ", " ")) from None
         if msg is None:
             if not self.is_running():
@@ -499,8 +500,4 @@ def _try(obj, method: str, *args) -> bool:
     except Exception:
         return False
 
-
-def _first_line(e: BaseException) -> str:
-    s = str(e).strip()
-    return s.splitlines()[0] if s else type(e).__name__
 

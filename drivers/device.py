@@ -14,6 +14,8 @@ import time
 from dataclasses import asdict, dataclass
 from typing import Any, Generic, Iterator, TypeVar
 
+from .errors import DeviceError, DeviceLost, DeviceNotFound, EndOfStream  # noqa: F401  (re-exported from drivers.errors)
+
 F = TypeVar("F")
 
 
@@ -24,22 +26,6 @@ class DeviceState(str, enum.Enum):
     RECONNECTING = "reconnecting"
     LOST = "lost"              # unplugged / read error, no (more) reconnect
     FINISHED = "finished"      # a finite source (replay, dump) reached its end
-
-
-class DeviceError(RuntimeError):
-    """Base class of device errors; the message is one clear line for the user."""
-
-
-class DeviceNotFound(DeviceError):
-    """The requested device does not exist or cannot be opened."""
-
-
-class DeviceLost(DeviceError):
-    """The device stopped delivering (unplugged, read error)."""
-
-
-class EndOfStream(DeviceError):
-    """A finite source has delivered all its frames."""
 
 
 @dataclass

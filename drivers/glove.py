@@ -13,6 +13,7 @@ import numpy as np
 from .device import Counters, DeviceError, DeviceNotFound, StreamDevice
 from .glove_codec import GloveDecoder
 from .glove_spec import DEFAULT_BAUD, line_rate_bytes_per_s
+from .errors import first_line
 
 
 @dataclass(frozen=True)
@@ -84,7 +85,7 @@ class GloveDevice(StreamDevice[GloveFrame]):
             return serial.serial_for_url(self.port, baudrate=self.config.baudrate,
                                          timeout=self.config.read_timeout_s)
         except (serial.SerialException, ValueError, OSError) as e:
-            msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+            msg = first_line(e)
             raise DeviceNotFound(f"cannot open glove port {self.port!r}: {msg}") from None
 
     def _open(self) -> None:
@@ -146,7 +147,7 @@ class GloveDevice(StreamDevice[GloveFrame]):
 
     def _handle_loss(self, exc: BaseException) -> bool:
         """Called after a read error. Returns True to keep running (reconnected)."""
-        msg = f"glove on {self.port} lost: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
+        msg = f"glove on {self.port} lost: {first_line(exc)}"
         self._close()
         if not self.config.reconnect:
             self._fail(DeviceError(msg))

@@ -29,6 +29,8 @@ import numpy as np
 
 from .glove_spec import ADC_MAX, COLS, ROWS, SAMPLE_MASK, V_FULL_SCALE
 
+from .errors import CalibrationError  # noqa: F401  (re-exported from drivers.errors)
+
 CALIB_FORMAT = "vitam-glove-calibration"
 CALIB_MAJOR = 1
 CALIB_MINOR = 1
@@ -36,10 +38,6 @@ CALIB_MINOR = 1
 RATIO_FLOOR = 1e-4
 """Smallest (A - V)/(A - b) used in the force curve: V at or above A - 1e-4 (A - b) saturates."""
 CSV_COLUMNS = ("start_x", "end_x", "start_y", "end_y", "A", "b", "k", "d")
-
-
-class CalibrationError(ValueError):
-    """A calibration table or file that cannot be used."""
 
 
 def check_format_header(doc, fmt: str, major: int, what: str) -> None:

@@ -16,6 +16,8 @@ import numpy as np
 
 from .glove_spec import COLS, ROWS
 
+from .errors import LayoutError  # noqa: F401  (re-exported from drivers.errors)
+
 LAYOUT_FORMAT = "vitam-glove-layout"
 LAYOUT_MAJOR = 1
 
@@ -30,10 +32,6 @@ REGION_NAMES: tuple[str, ...] = (
 )
 """The 22 regions of the ViTaM-D paper, in the order used for M_j and K_j everywhere."""
 N_REGIONS = len(REGION_NAMES)
-
-
-class LayoutError(ValueError):
-    """A layout file that is not a valid glove layout."""
 
 
 @dataclass(frozen=True)

@@ -15,14 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import HotFormatError  # noqa: F401  (re-exported from drivers.errors)
+
 POINTCLOUD_KEYS = ("points", "force", "pc_ply", "normals", "loc", "scale")
 POINTS_KEYS = ("points", "occupancies", "points_obj", "faces", "pc_hand", "mano", "wrist_rot",
                "contact", "tac_verts", "loc", "scale")
 _FRAME_RE = re.compile(r"^Frame(\d+)$")
-
-
-class HotFormatError(ValueError):
-    """A directory or file that is not HOT-style data."""
 
 
 def load_npz_safe(path: str | Path) -> dict[str, np.ndarray]:

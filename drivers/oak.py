@@ -31,6 +31,7 @@ import numpy as np
 
 from .camera import DepthFrame, Intrinsics
 from .device import Counters, DeviceError, DeviceLost, DeviceNotFound, StreamDevice
+from .errors import first_line
 
 # Stereo presets of depthai 3.x (dai.node.StereoDepth.PresetMode), checked without importing it.
 PRESETS = ("DEFAULT", "FAST_ACCURACY", "FAST_DENSITY", "HIGH_DETAIL", "ROBOTICS", "DENSITY",
@@ -266,7 +267,7 @@ class OakCamera(StreamDevice[DepthFrame]):
 
     def _handle_loss(self, exc: BaseException) -> bool:
         """After a read error: reconnect (True) or fail (False)."""
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        msg = first_line(exc)
         if not msg.lower().startswith("oak"):
             msg = f"OAK {self._bound_id or ''}: {msg}".replace("  ", " ")
         self._close()

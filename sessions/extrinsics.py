@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers.errors import first_line
+
 from . import format as F
 from .writer import fsync_path
 
@@ -52,7 +54,7 @@ def read_extrinsics(attrs, path: str | Path = ""):
     if not doc:
         return None
     from calib.files import Extrinsics
-    from drivers.glove_convert import CalibrationError
+    from drivers.errors import CalibrationError
 
     try:
         return Extrinsics.from_json(doc)
@@ -114,7 +116,7 @@ def set_extrinsics(path: str | Path, extrinsics, source: str = "") -> dict:
     try:
         f = h5py.File(p, "r+", libver="latest")
     except OSError as e:
-        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        msg = first_line(e)
         raise F.SessionFormatError(f"cannot open {p} for writing: {msg}") from None
     with f:
         f.attrs[F.A_EXTRINSICS] = text

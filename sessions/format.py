@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers.errors import SessionFormatError  # noqa: F401  (re-exported from drivers.errors)
+
 FORMAT_NAME = "vitam-session"
 FORMAT_MAJOR = 1
 FORMAT_MINOR = 1      # 1.1: camera extrinsics (root attributes extrinsics, extrinsics_source)
@@ -83,10 +85,6 @@ _FOREIGN = (
     (b"%PDF", "a PDF document"),
     (b"\x7fELF", "an executable"),
 )
-
-
-class SessionFormatError(ValueError):
-    """A file that is not a (readable) session; the message is one line for the user."""
 
 
 def software_version() -> str:

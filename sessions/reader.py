@@ -28,6 +28,8 @@ from typing import Iterator
 
 import numpy as np
 
+from drivers.errors import first_line
+
 from . import format as F
 
 
@@ -62,14 +64,14 @@ def _open_h5(path: Path):
     try:
         return h5py.File(path, "r")
     except Exception as e:   # h5py raises OSError, sometimes others, for junk files
-        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        msg = first_line(e)
         if "already open for write" not in msg and "consistency flags" not in msg:
             raise F.SessionFormatError(f"{path} is damaged or truncated (HDF5 cannot open it: "
                                        f"{msg})") from None
     try:
         f = h5py.File(path, "r", swmr=True, libver="latest")
     except Exception as e:
-        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        msg = first_line(e)
         raise F.SessionFormatError(f"{path} is damaged (HDF5 cannot open it: {msg})") from None
     try:
         stored, actual = f.id.get_filesize(), os.path.getsize(path)

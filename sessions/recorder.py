@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from drivers.errors import first_line
+
 from . import format as F
 from .writer import SessionWriter, WriterConfig, free_bytes, is_disk_full
 
@@ -215,8 +217,7 @@ class Recorder:
             if self.own_devices:
                 for st in started:
                     _quiet(st.device.close)
-            t = str(e).strip()
-            self.error = t.splitlines()[0] if t else type(e).__name__
+            self.error = first_line(e)
             self._state = "failed"
             self._done.set()       # nothing to finalise: no file was created
             raise
@@ -594,7 +595,7 @@ class Recorder:
             _quiet(lambda: w.add_events([(time.monotonic_ns(), "disk_full", str(e)[:200])]))
             _quiet(w.flush)
         else:
-            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            first = first_line(e)
             msg = f"{first}" if w is None else (f"recording stopped: {first}; frames written "
                                                  f"before are kept in {self.path}")
             if w is not None:

@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers.errors import first_line
+
 from . import format as F
 from .reader import Session, stream_counts
 
@@ -75,7 +77,7 @@ def validate(path: str | Path, quick: bool = False) -> Report:
         try:
             rep.counts = stream_counts(f)
         except Exception as e:
-            rep.problems.append(f"cannot count frames: {_one(e)}")
+            rep.problems.append(f"cannot count frames: {first_line(e)}")
             return rep
         newest = 0
         for name, st in (("glove", s.glove), ("camera", s.camera)):
@@ -86,16 +88,16 @@ def validate(path: str | Path, quick: bool = False) -> Report:
                 if len(st):
                     newest = max(newest, int(st.t_host_ns[-1]))
             except Exception as e:   # a damaged chunk, a truncated file
-                rep.problems.append(f"{name}: unreadable data ({_one(e)})")
+                rep.problems.append(f"{name}: unreadable data ({first_line(e)})")
         if s.glove is not None:
             try:
                 s.glove.calibration
             except Exception as e:
-                rep.problems.append(f"glove: bad calibration snapshot ({_one(e)})")
+                rep.problems.append(f"glove: bad calibration snapshot ({first_line(e)})")
         try:
             s.extrinsics                    # format 1.1: a stored document must load
         except Exception as e:
-            rep.problems.append(f"camera extrinsics: {_one(e)}")
+            rep.problems.append(f"camera extrinsics: {first_line(e)}")
         try:
             evs = s.events
             for kind in ("drop", "gap", "lost", "disk_full", "error"):
@@ -103,7 +105,7 @@ def validate(path: str | Path, quick: bool = False) -> Report:
                 if n:
                     rep.warnings.append(f"{n} '{kind}' event(s)")
         except Exception as e:
-            rep.problems.append(f"event log unreadable ({_one(e)})")
+            rep.problems.append(f"event log unreadable ({first_line(e)})")
         if rep.state == "recording":
             rep.live = is_live(p, newest)
             what = ("being recorded now (another process has it open)" if rep.live else
@@ -407,7 +409,7 @@ def _validate_failed_write(p: Path, rep: Report, sb: dict) -> Report:
         with Session(fixed) as s:
             rep.counts = salvage_counts(s.f)
     except Exception as e:
-        rep.problems.append(f"{p} is damaged beyond repair ({_one(e)})")
+        rep.problems.append(f"{p} is damaged beyond repair ({first_line(e)})")
         return rep
     finally:
         if fixed is not None:
@@ -420,11 +422,6 @@ def _validate_failed_write(p: Path, rep: Report, sb: dict) -> Report:
         f"{rep.counts.get('camera', 0)} camera frames can be salvaged; run "
         f"'capture validate --repair {p}'")
     return rep
-
-
-def _one(e: BaseException) -> str:
-    t = str(e).strip()
-    return t.splitlines()[0] if t else type(e).__name__
 
 
 def _utc() -> str:

@@ -24,6 +24,8 @@ from typing import Sequence
 
 import numpy as np
 
+from drivers.errors import first_line
+
 from . import format as F
 
 
@@ -322,7 +324,7 @@ def _os_reason(e: BaseException) -> str:
         return "no such directory"
     if "errno = 28" in s or "No space" in s:
         return "no space left on device"
-    return s.splitlines()[0] if s else type(e).__name__
+    return first_line(e)
 
 
 def is_disk_full(e: BaseException) -> bool:

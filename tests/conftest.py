@@ -9,9 +9,7 @@ import pytest
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
 os.environ.setdefault("DEPTHAI_TELEMETRY", "0")
 
-REPO = Path(__file__).resolve().parents[1]
-SHARED = Path(os.environ.get("VITAM_SHARED", REPO.parent / "shared"))
-HOT_SAMPLE_SEQ = SHARED / "hot_sample" / "000" / "bottle05" / "Sequence001" / "Depth013"
+from helpers import HOT_SAMPLE_SEQ, SHARED
 
 
 @pytest.fixture(scope="session")
@@ -40,22 +38,3 @@ def virtual_glove():
         yield g
     finally:
         g.stop()
-
-
-CAPTURE = [__import__("sys").executable, "-m", "capture"]
-
-
-def run_capture(*args, timeout: float = 60, **kw):
-    """Run the real `capture` CLI in a subprocess; returns CompletedProcess (text)."""
-    import subprocess
-
-    return subprocess.run(CAPTURE + [str(a) for a in args], capture_output=True, text=True,
-                          timeout=timeout, cwd=kw.pop("cwd", REPO), **kw)
-
-
-def assert_one_line_error(proc) -> None:
-    """A failed command: non-zero exit, a short message on stderr, no traceback."""
-    assert proc.returncode != 0, proc.stdout + proc.stderr
-    assert "Traceback" not in proc.stderr and "Traceback" not in proc.stdout
-    lines = [l for l in proc.stderr.splitlines() if l.strip()]
-    assert 1 <= len(lines) <= 2, proc.stderr

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from calib.bench import BenchGlove
-from _tap_session import write_tap_session
-from conftest import assert_one_line_error, run_capture
+from helpers.tap_session import write_tap_session
+from helpers import assert_one_line_error, run_capture
 from drivers.glove_convert import GloveCalibration, default_calibration
 from drivers.glove_layout import default_layout
 

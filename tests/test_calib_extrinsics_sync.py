@@ -14,7 +14,7 @@ from calib.files import CalibrationError, Extrinsics, TimeOffset, load_any
 from calib.time_sync import (SyncError, estimate_offset, estimate_sync, force_activity,
                              hand_height_above_table, proximity_signal)
 
-cv2 = pytest.importorskip("cv2")
+import cv2  # noqa: E402
 
 K = np.array([[900.0, 0, 640], [0, 900.0, 400], [0, 0, 1]])
 SPEC = BoardSpec("charuco", 5, 7, 0.04, 0.03, "DICT_5X5_100")

@@ -10,7 +10,7 @@ from calib.layout import HandLayout, frame_region_forces, transform_points
 from drivers.glove_convert import default_calibration
 from drivers.glove_layout import REGION_NAMES, default_layout
 
-torch = pytest.importorskip("torch")
+import torch  # noqa: E402
 
 LAYOUT = default_layout()
 

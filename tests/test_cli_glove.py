@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import CAPTURE, REPO, assert_one_line_error, run_capture
+from helpers import CAPTURE, REPO, assert_one_line_error, run_capture
 from drivers.glove_codec import encode_frame, encode_frames
 
 

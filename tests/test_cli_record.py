@@ -10,7 +10,7 @@ import h5py
 import numpy as np
 import pytest
 
-from conftest import CAPTURE, REPO, assert_one_line_error, run_capture
+from helpers import CAPTURE, REPO, assert_one_line_error, run_capture
 from drivers.glove_patterns import read_stamp
 from sessions import FORMAT_VERSION, Session
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from _force_opt_toys import TIP, ToyHand, dense_box, region_force
+from helpers.force_opt_toys import TIP, ToyHand, dense_box, region_force
 from recon.force_opt import ForceOptConfig, ObjectBatch, StreamingRefiner, refine
 from recon.metrics import MeshQuery
 

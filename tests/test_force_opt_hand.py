@@ -75,7 +75,7 @@ def test_real_hand_batch_matches_single_frames(hot_sample_seq, hands):
 def test_refinement_improves_simulated_grasps():
     """Two short simulated grasps (rigid bottle, deformable sponge): the default tactile
     refinement lowers MPJPE and PD and raises CIoU, and beats fixed-M on CIoU."""
-    sim = pytest.importorskip("recon.sim.simulate")
+    from recon.sim import simulate as sim
     from drivers.glove_layout import default_layout
     from recon import hand as H
     from recon.eval_refine import Evaluator, GTSequence

@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-pytest.importorskip("PySide6")
-pytest.importorskip("pytestqt")
+import PySide6  # noqa: E402,F401  (a declared dependency: a broken install must fail, not skip)
+import pytestqt  # noqa: E402,F401
 
 from PySide6 import QtCore, QtWidgets  # noqa: E402
 

@@ -5,15 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-pytest.importorskip("PySide6")
-pytest.importorskip("pytestqt")
+import PySide6  # noqa: E402,F401  (a declared dependency: a broken install must fail, not skip)
+import pytestqt  # noqa: E402,F401
 
 from PySide6 import QtCore  # noqa: E402
 
 pytestmark = pytest.mark.gui
 
 
-import _tap_session as _tap  # noqa: E402
+from helpers import tap_session as _tap  # noqa: E402
 from test_gui_app import window  # noqa: E402,F401  (the same main-window fixture)
 
 
@@ -25,11 +25,10 @@ def write_tap_session(path, offset_s, T=8.0, taps=3, seed=0):
 
 
 def test_time_offset_estimate_from_a_session(qtbot, window, tmp_path):
-    pytest.importorskip("calib.time_sync")
     # The estimate imports Open3D (table-plane fit). Under pytest that first import is slowed
     # down badly by assertion rewriting of Open3D's dash/plotly imports when it happens in a
     # worker thread; import it here, in the main thread, as the app's users never notice.
-    pytest.importorskip("open3d")
+    import open3d  # noqa: F401
     from sessions.reader import Session
 
     w = window
@@ -48,7 +47,6 @@ def test_time_offset_estimate_from_a_session(qtbot, window, tmp_path):
 
 
 def test_time_offset_from_a_glove_only_session_is_a_message(qtbot, window, tmp_path):
-    pytest.importorskip("calib.time_sync")
     from sessions.writer import SessionWriter
 
     path = tmp_path / "glove_only.h5"

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("PySide6")
+import PySide6  # noqa: E402,F401  (a declared dependency: a broken install must fail, not skip)
 
 pytestmark = pytest.mark.gui
 REPO = Path(__file__).resolve().parents[1]

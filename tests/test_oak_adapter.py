@@ -18,7 +18,7 @@ from drivers.device import DeviceError
 from drivers.oak import OakCamera
 
 sys.path.insert(0, str(Path(__file__).parent))
-from oak_fake import FAKE_API, FakeHardware, World, make_fake_dai  # noqa: E402
+from helpers.oak_fake import FAKE_API, FakeHardware, World, make_fake_dai  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -13,7 +13,7 @@ from capture.cli import main
 from drivers import depthai_adapter as da
 
 sys.path.insert(0, str(Path(__file__).parent))
-from oak_fake import FakeHardware, World, make_fake_dai  # noqa: E402
+from helpers.oak_fake import FakeHardware, World, make_fake_dai  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -15,7 +15,7 @@ from drivers.oak import OakCamera, OakConfig, parse_camera_spec
 from drivers.pointcloud import prepare_points
 
 sys.path.insert(0, str(Path(__file__).parent))
-from oak_fake import (K_NATIVE, CameraBoardSocket, DepthAlign, FakeHardware, MedianFilter,  # noqa
+from helpers.oak_fake import (K_NATIVE, CameraBoardSocket, DepthAlign, FakeHardware, MedianFilter,  # noqa
                       PresetMode, World, make_fake_dai)
 
 DEV = "1844301011B546F500"

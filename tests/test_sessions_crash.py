@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import CAPTURE, REPO, run_capture
+from helpers import CAPTURE, REPO, run_capture
 from drivers.glove_patterns import read_stamp
 from sessions import Session
 from sessions.format import SessionFormatError

@@ -102,7 +102,7 @@ def test_record_oak_driver_unplugged_and_replugged(tmp_path):
     import threading
 
     from drivers.oak import OakCamera, OakConfig
-    from oak_fake import FakeHardware, World, make_fake_dai
+    from helpers.oak_fake import FakeHardware, World, make_fake_dai
 
     hw = FakeHardware()
     cam = OakCamera(config=OakConfig(reconnect=True, reconnect_interval_s=0.05),

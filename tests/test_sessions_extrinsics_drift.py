@@ -14,7 +14,7 @@ import pytest
 
 from calib.drift import DriftConfig, drift_corrected_force, enable_drift
 from calib.files import Extrinsics
-from conftest import REPO, assert_one_line_error, run_capture
+from helpers import REPO, assert_one_line_error, run_capture
 from drivers.camera import Intrinsics
 from drivers.glove_convert import GloveCalibration, default_calibration, voltage_to_raw
 from drivers.glove_layout import default_layout

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from conftest import assert_one_line_error, run_capture
+from helpers import assert_one_line_error, run_capture
 from drivers.hot import HotSequence, load_npz_safe, write_frame
 from sessions import Session
 

@@ -6,6 +6,7 @@ atomically: a failed calibration leaves no file behind.
 from __future__ import annotations
 
 import argparse
+from drivers.errors import first_line
 
 NAME = "calibrate"
 HELP = "calibrate: taxel tare, force curves, camera extrinsics, glove-camera time offset"
@@ -335,7 +336,7 @@ def _extrinsics(args) -> int:
         try:
             pts = np.load(args.points, allow_pickle=False)
         except (OSError, ValueError) as e:
-            raise CommandError(f"cannot read point cloud {args.points}: {str(e).splitlines()[0]}") from None
+            raise CommandError(f"cannot read point cloud {args.points}: {first_line(e)}") from None
         if hasattr(pts, "files"):
             pts = pts["points"] if "points" in pts.files else pts[pts.files[0]]
         pts = np.asarray(pts, dtype=np.float64)

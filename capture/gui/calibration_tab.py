@@ -15,6 +15,8 @@ from PySide6 import QtCore, QtWidgets
 
 from drivers.glove_spec import COLS, ROWS
 
+from drivers.errors import first_line
+
 from .workers import run_in_background
 
 REASON_COLORS = {"ok": (34, 120, 60), "dead": (90, 90, 90), "stuck": (230, 160, 40),
@@ -211,7 +213,7 @@ class CalibrationTab(QtWidgets.QWidget):
         try:
             calib = GloveCalibration.load(path)
         except Exception as e:
-            self.window.show_error("Calibration", f"Cannot load {path}:\n{str(e).splitlines()[0] if str(e) else e}")
+            self.window.show_error("Calibration", f"Cannot load {path}:\n{first_line(e)}")
             return False
         self._apply(calib)
         return True

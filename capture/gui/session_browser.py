@@ -18,6 +18,8 @@ from pathlib import Path
 import numpy as np
 from PySide6 import QtCore, QtWidgets
 
+from drivers.errors import first_line
+
 from .workers import FrameSource, ViewFrame, run_in_background
 
 SPEEDS = (0.1, 0.25, 0.5, 1.0, 2.0, 4.0)
@@ -40,7 +42,7 @@ def list_sessions(folder: str | Path) -> list[dict]:
             with Session(p) as s:
                 d = s.summary()
         except Exception as e:
-            d = {"path": str(p), "error": str(e).splitlines()[0] if str(e) else type(e).__name__}
+            d = {"path": str(p), "error": first_line(e)}
         out.append(d)
     return out
 

@@ -21,6 +21,7 @@ from typing import Any, Callable
 
 import numpy as np
 from PySide6 import QtCore
+from drivers.errors import first_line
 
 
 class _TaskSignals(QtCore.QObject):
@@ -72,7 +73,7 @@ class BackgroundTask:
         try:
             result = self.fn(self)
         except BaseException as e:  # every failure becomes one line for a message box
-            msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            msg = first_line(e)
             if not isinstance(e, (OSError, ValueError, LookupError, TimeoutError, RuntimeError)):
                 msg = f"{type(e).__name__}: {msg}"
                 traceback.print_exc()
