@@ -214,6 +214,11 @@ class GloveDecoder:
                 if good:
                     accepted.pop()
                     self.stats.checksum_errors += 1
+                    # the replacement may itself be overlapped by a frame still arriving
+                    # (chained truncated frames): hold it back like any other
+                    if not final and self._maybe_overlapped(a, p, cand):
+                        held = p
+                        break
                     accepted.append(p)
                     cursor = p + FRAME_BYTES
                 continue

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from drivers.glove_codec import GloveDecoder, decode_bytes, encode_frame, encode_frames
@@ -112,6 +112,36 @@ _segment = st.one_of(
 )
 
 
+def _feed(data: bytes, chunk: int):
+    dec = GloveDecoder()
+    got = []
+    for off in range(0, len(data), chunk):
+        got.extend(dec.feed(data[off:off + chunk]).raw)
+    got.extend(dec.flush().raw)
+    return got, dec
+
+
+def _truncation_completed(parts, kinds) -> bool:
+    """Does a truncated frame's missing tail stand right after it in the stream? Then the
+    stream really holds that frame (e.g. a cut-1-byte frame whose checksum high byte is 0xFF,
+    followed by any start flag), and which frame is genuine depends on what follows."""
+    data = b"".join(parts)
+    off = 0
+    for part, kind in zip(parts, kinds):
+        off += len(part)
+        if kind[0] == "truncated":
+            raw = np.random.default_rng(kind[1]).integers(0, 4096, (24, 48)).astype(np.uint16)
+            tail = encode_frame(raw)[kind[2]:]
+            if data[off:off + len(tail)] == tail:
+                return True
+    return False
+
+
+def _parts(segments):
+    """The stream's parts, one per segment, and the segments (for _truncation_completed)."""
+    return [_build([seg])[0] for seg in segments], segments
+
+
 def _build(segments):
     parts, expected = [], []
     for seg in segments:
@@ -139,17 +169,54 @@ def _build(segments):
 @given(segments=st.lists(_segment, max_size=14), chunk=st.integers(1, 6000))
 def test_property_intact_frames_come_out_bit_exact_in_order(segments, chunk):
     data, expected = _build(segments)
-    dec = GloveDecoder()
-    got = []
-    for off in range(0, len(data), chunk):
-        got.extend(dec.feed(data[off:off + chunk]).raw)
-    got.extend(dec.flush().raw)
+    assume(not _truncation_completed(*_parts(segments)))   # ambiguous by construction
+    got, dec = _feed(data, chunk)
     assert len(got) == len(expected)
     for g, e in zip(got, expected):
         np.testing.assert_array_equal(g, e)
     assert dec.stats.frames == len(expected)
     # Byte accounting: every input byte is either in an accepted frame or counted as skipped.
     assert dec.stats.frames * FRAME_BYTES + dec.stats.bytes_skipped == len(data)
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(segments=st.lists(_segment, max_size=10), chunk=st.integers(1, 3000))
+def test_property_decoding_does_not_depend_on_how_the_bytes_arrive(segments, chunk):
+    """Whatever the stream holds (ambiguous truncations included), reading it in chunks of any
+    size gives the same frames and the same counters as reading it at once."""
+    data, _ = _build(segments)
+    whole, d1 = _feed(data, max(1, len(data)))
+    parts, d2 = _feed(data, chunk)
+    assert len(parts) == len(whole)
+    for g, e in zip(parts, whole):
+        np.testing.assert_array_equal(g, e)
+    assert (d1.stats.frames, d1.stats.checksum_errors, d1.stats.bytes_skipped) == \
+        (d2.stats.frames, d2.stats.checksum_errors, d2.stats.bytes_skipped)
+
+
+def _cut_one_short_ff(seed: int) -> tuple[np.ndarray, bytes]:
+    """A frame whose checksum high byte is 0xFF: cut one byte short, any start flag completes it."""
+    rng = np.random.default_rng(seed)
+    while True:
+        raw = rng.integers(0, 4096, (24, 48)).astype(np.uint16)
+        enc = encode_frame(raw, "little")
+        if enc[-1] == 0xFF:
+            return raw, enc
+
+
+def test_chained_truncated_frames_do_not_hide_the_intact_one_byte_by_byte():
+    """Found by the property test: two cut-one-short frames (checksum high byte 0xFF) and then
+    an intact frame each verify with the next one's first flag byte. Read at once, the intact
+    frame wins; read byte by byte it used to be lost (the replacement was never held back)."""
+    _, enc = _cut_one_short_ff(0)
+    nxt = _frames(1, seed=9)[0]
+    data = enc[:-1] + enc[:-1] + encode_frame(nxt, "little")
+    for chunk in (1, 7, len(data)):
+        got, dec = _feed(data, chunk)
+        assert len(got) == 1, chunk
+        np.testing.assert_array_equal(got[0], nxt)
+        assert dec.stats.checksum_errors == 2
+        assert dec.stats.frames * FRAME_BYTES + dec.stats.bytes_skipped == len(data)
 
 
 def test_truncated_frame_whose_checksum_matches_by_chance_does_not_hide_the_next():
