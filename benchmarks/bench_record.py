@@ -59,7 +59,7 @@ def main() -> int:
     args = ap.parse_args()
     seconds = args.seconds or (10.0 if args.quick else 60.0)
 
-    from drivers.glove import open_glove
+    from drivers.sources import open_glove
     from drivers.glove_patterns import read_stamp
     from drivers.replay import SyntheticCamera
     from drivers.virtual_glove import VirtualGloveConfig

@@ -12,6 +12,7 @@ import threading
 
 import numpy as np
 
+from drivers.glove import EmulatedGlove
 from drivers.glove_convert import GloveCalibration, default_calibration
 from drivers.glove_layout import GloveLayout, default_layout
 from drivers.glove_spec import ADC_MAX, COLS, ROWS
@@ -69,10 +70,7 @@ class BenchGlove(VirtualGlove):
 
 def open_bench_glove(**kw):
     """A GloveDevice (drivers.glove.EmulatedGlove) streaming from a BenchGlove; not opened."""
-    from drivers.glove import EmulatedGlove
-
-    dev = EmulatedGlove()
-    dev.emulator = BenchGlove(**kw)
+    dev = EmulatedGlove(emulator=BenchGlove(**kw))
     return dev
 
 

@@ -45,7 +45,7 @@ class DriftConfig:
             raise CalibrationError("drift: need time_constant_s > 0, unloaded_counts > 0, "
                                    "hold_s >= 0, max_shift_counts >= 0")
 
-    def as_dict(self) -> dict:
+    def to_dict(self) -> dict:
         return asdict(self)
 
     @classmethod
@@ -67,7 +67,7 @@ class DriftConfig:
 
 def enable_drift(calib: GloveCalibration, config: DriftConfig | None = None) -> GloveCalibration:
     """Turn drift tracking on in ``calib`` (in place) and return it."""
-    calib.drift = (config or DriftConfig()).as_dict()
+    calib.drift = (config or DriftConfig()).to_dict()
     return calib
 
 

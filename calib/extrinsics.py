@@ -18,7 +18,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from drivers.errors import CalibrationError
+from drivers.camera import DepthFrame, PointFrame
+from drivers.errors import CalibrationError, EndOfStream
+from drivers.pointcloud import depth_to_points
 
 from .files import Extrinsics
 
@@ -41,7 +43,7 @@ class BoardSpec:
     marker_m: float = 0.03
     dictionary: str = "DICT_5X5_100"
 
-    def as_dict(self) -> dict:
+    def to_dict(self) -> dict:
         return asdict(self)
 
     @classmethod
@@ -171,7 +173,7 @@ def board_extrinsics(image: np.ndarray, board: BoardSpec, K: np.ndarray,
     T_world_cam[:3, :3] = _orthonormal(T_world_cam[:3, :3])
     return Extrinsics(T_world_cam, board.kind,
                       {"reprojection_px": err, "corners": int(len(obj))},
-                      {"K": K.tolist(), "dist": dist.tolist()}, board.as_dict(), source=source)
+                      {"K": K.tolist(), "dist": dist.tolist()}, board.to_dict(), source=source)
 
 
 def _orthonormal(R: np.ndarray) -> np.ndarray:
@@ -261,9 +263,6 @@ def capture_extrinsics(camera, method: str = "auto", board: BoardSpec | None = N
     method 'board' needs colour frames (DepthFrame.color, assumed registered to the depth
     intrinsics); 'plane' fits the table in the depth/points of ``frames`` frames; 'auto' uses
     the board when a colour image comes, else the plane. The camera is closed afterwards."""
-    from drivers.camera import DepthFrame, PointFrame
-    from drivers.device import EndOfStream
-
     if method not in ("auto", "board", "plane"):
         raise ValueError(f"method must be auto, board or plane, not {method!r}")
     got = []
@@ -302,8 +301,6 @@ def capture_extrinsics(camera, method: str = "auto", board: BoardSpec | None = N
     clouds = []
     for f in got:
         if isinstance(f, DepthFrame):
-            from drivers.pointcloud import depth_to_points
-
             clouds.append(np.asarray(depth_to_points(f.depth, f.intrinsics), dtype=np.float64))
         elif isinstance(f, PointFrame):
             if f.frame != "camera":

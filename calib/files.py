@@ -10,13 +10,15 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from drivers.errors import CalibrationError
-from drivers.glove_convert import GloveCalibration, atomic_write_text, check_format_header
+from drivers.fileio import atomic_write_text
+from drivers.glove_convert import GloveCalibration, check_format_header
 
 EXTRINSICS_FORMAT = "vitam-extrinsics"
 EXTRINSICS_MAJOR = 1
@@ -28,6 +30,17 @@ __all__ = ["CalibrationError", "Extrinsics", "TimeOffset", "atomic_write_text", 
 
 
 def now_iso() -> str:
+    """UTC now (ISO 8601, seconds) for a file's ``created``; ``SOURCE_DATE_EPOCH`` (the
+    reproducible-builds convention: seconds since 1970) pins it, so that two runs of a
+    calibration on the same input give byte-identical files."""
+    pinned = os.environ.get("SOURCE_DATE_EPOCH", "").strip()
+    if pinned:
+        try:
+            t = _dt.datetime.fromtimestamp(int(pinned), _dt.timezone.utc)
+        except (ValueError, OverflowError, OSError):
+            raise CalibrationError(f"SOURCE_DATE_EPOCH={pinned!r} is not a time "
+                                   "(seconds since 1970)") from None
+        return t.isoformat(timespec="seconds")
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 

@@ -21,9 +21,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drivers.errors import CalibrationError, first_line
+from drivers.fileio import atomic_write
 from drivers.glove_convert import Block, GloveCalibration, force_to_voltage, raw_to_voltage
 from drivers.glove_layout import GloveLayout, default_layout
 from drivers.glove_spec import ADC_MAX, V_FULL_SCALE
+
+from .tare import compute_tare
 
 V_RAIL = V_FULL_SCALE * (ADC_MAX - 1) / ADC_MAX
 """Voltages at or above this are the ADC's top rail: censored, left out of the fit."""
@@ -232,24 +235,12 @@ def load_steps_file(path) -> list[LoadStep]:
 
 def save_steps_file(path, steps: list[LoadStep]) -> None:
     """Write load steps as one .npz (``raw_<i>``, ``load_<i>``, ``region_<i>``), atomically."""
-    import os
-    import tempfile
-
     arrays = {}
     for i, s in enumerate(steps):
         arrays[f"raw_{i}"] = np.asarray(s.raw, dtype=np.uint16)
         arrays[f"load_{i}"] = np.array(float(s.load))
         arrays[f"region_{i}"] = np.array(s.region or "")
-    d = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(suffix=".npz", dir=d)
-    os.close(fd)
-    try:
-        np.savez_compressed(tmp, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
 
 
 def fit_calibration(steps: list[LoadStep], base: GloveCalibration, region: str | None = None,
@@ -267,8 +258,6 @@ def fit_calibration(steps: list[LoadStep], base: GloveCalibration, region: str |
     ``failed`` and ``meta.force_fit.failed``) instead of failing the whole calibration.
     Steps may come from several regions (each step names its own).
     """
-    from .tare import compute_tare
-
     layout = layout or default_layout()
     if mode not in ("block", "taxel"):
         raise ValueError(f"fit mode must be 'block' or 'taxel', not {mode!r}")

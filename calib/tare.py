@@ -17,6 +17,7 @@ Only connected cells (the glove layout's 456 taxels) are judged; the others are 
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -143,8 +144,6 @@ def compute_tare(frames: np.ndarray, layout: GloveLayout | None = None,
 
 def record_frames(glove, seconds: float, timeout_s: float = 3.0) -> np.ndarray:
     """Collect raw frames from a started glove device for ``seconds`` -> (N, 24, 48) uint16."""
-    import time
-
     out = []
     t_end = time.monotonic() + seconds
     while time.monotonic() < t_end:

@@ -12,6 +12,9 @@ the recording, a per-event lag is fitted against time, giving the offset and dri
 Convention (``calib.files.TimeOffset``): offset_s is *added to glove timestamps* to put them on
 the camera timeline: t_camera = t_glove + offset + drift * (t_glove - t_ref).
 Times are seconds here (float64), nanoseconds in files.
+
+Everything here takes arrays; reading them from a session file (and storing the result in it)
+is ``sessions.calibrate.run_time_sync``'s job - calib never imports sessions.
 """
 from __future__ import annotations
 
@@ -20,6 +23,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drivers.errors import CalibrationError
+
+from .extrinsics import plane_extrinsics
+from .files import Extrinsics
 
 
 class SyncError(CalibrationError):
@@ -236,67 +242,32 @@ def estimate_sync(t_glove_s, glove_activity, t_cam_s, cam_activity, max_lag_s: f
                       [tuple(float(v) for v in x) for x in per_event], len(events))
 
 
-# ---- sessions -------------------------------------------------------------------------------------
-def session_signals(session, extrinsics=None, contact_m: float = 0.005, stride: int = 2,
-                    max_points: int = 20000):
-    """(t_glove_s, glove activity, t_camera_s, camera proximity, extrinsics used, t0_ns) of an
-    open ``sessions.Session``. Camera points go to the world (table) frame with ``extrinsics``
-    (a ``calib.files.Extrinsics``), or with a table-plane fit of the first camera frame."""
-    from .extrinsics import plane_extrinsics
-
-    g, c = session.glove, session.camera
-    if g is None or not len(g):
-        raise SyncError("the session has no glove frames")
-    if c is None or not len(c):
-        raise SyncError("the session has no camera frames")
-    tg_ns = np.asarray(g.t_host_ns, dtype=np.int64)
-    tc_ns = np.asarray(c.t_host_ns, dtype=np.int64)
-    t0 = int(tg_ns[0])
-    total = np.zeros(len(g))
-    for start in range(0, len(g), 1024):
-        stop = min(len(g), start + 1024)
-        total[start:stop] = g.force(slice(start, stop)).reshape(stop - start, -1).sum(axis=1)
-
-    rng = np.random.default_rng(0)
-
-    def cloud(i: int) -> np.ndarray:
-        if c.kind == "depth":
-            from drivers.pointcloud import depth_to_points
-
-            d = np.asarray(c.depth(i))[::stride, ::stride]
-            K = c.intrinsics
-            pts = depth_to_points(d, K.scaled(d.shape[1], d.shape[0]))
-        else:
-            pts = np.asarray(c.points(i), dtype=np.float64)
-        if len(pts) > max_points:
-            pts = pts[rng.choice(len(pts), max_points, replace=False)]
-        return np.asarray(pts, dtype=np.float64)
-
-    clouds = [cloud(i) for i in range(len(c))]
+# ---- both streams of a recording -----------------------------------------------------------------
+def camera_contact(clouds_camera: list[np.ndarray], extrinsics: Extrinsics | None = None,
+                   contact_m: float = 0.005) -> tuple[np.ndarray, Extrinsics]:
+    """Per camera frame, the proximity indicator (``proximity_signal``) of the hand to the
+    table, from point clouds (camera frame, metres) taken to the world (table) frame with
+    ``extrinsics`` (a ``calib.files.Extrinsics``; None: a table-plane fit of the first cloud).
+    Returns (indicator, extrinsics used)."""
     if extrinsics is None:
-        extrinsics = plane_extrinsics(clouds[0], source="calibrate sync: table plane of frame 0")
-    heights = hand_height_above_table([extrinsics.to_world(p) for p in clouds])
-    return ((tg_ns - t0) / 1e9, force_activity(total), (tc_ns - t0) / 1e9,
-            proximity_signal(heights, contact_m), extrinsics, t0)
+        extrinsics = plane_extrinsics(clouds_camera[0], source="calibrate sync: table plane of frame 0")
+    heights = hand_height_above_table([extrinsics.to_world(p) for p in clouds_camera])
+    return proximity_signal(heights, contact_m), extrinsics
 
 
-def sync_session(path, write: bool = False, extrinsics=None, max_lag_s: float = 1.0,
-                 contact_m: float = 0.005, source: str = "calibrate sync") -> SyncResult:
-    """Estimate a session's glove -> camera offset from its tap/press events; with ``write``
-    store it in the file (sessions.set_time_offset). ``extrinsics`` default: the session's stored
-    extrinsics, else a table-plane fit of its first frame. Times in the result are seconds from the
-    session's first glove frame (its t_ref), matching the session's drift reference."""
-    from sessions import open_session, set_time_offset
-
-    with open_session(path) as s:
-        if extrinsics is None:          # the session's own (format 1.1), else a plane fit below
-            extrinsics = s.extrinsics
-        tg, ga, tc, ca, _, t0 = session_signals(s, extrinsics, contact_m)
-    if np.nanmax(ca) <= 0:
+def sync_streams(t_glove_s, total_force, t_cam_s, clouds_camera: list[np.ndarray],
+                 extrinsics: Extrinsics | None = None, contact_m: float = 0.005, max_lag_s: float = 1.0) -> SyncResult:
+    """Offset and drift of a recording from its arrays: glove times (s) and total force per
+    glove frame, camera times (s, same clock and origin) and point clouds (camera frame, m).
+    ``extrinsics``: see ``camera_contact``. Reading them from a session file is
+    ``sessions.calibrate``'s job."""
+    if len(total_force) == 0:
+        raise SyncError("the session has no glove frames")
+    if len(clouds_camera) == 0:
+        raise SyncError("the session has no camera frames")
+    glove_activity = force_activity(total_force)
+    cam_activity, _ = camera_contact(clouds_camera, extrinsics, contact_m)
+    if np.nanmax(cam_activity) <= 0:
         raise SyncError("the camera never sees the hand touch the table (no point within "
                         f"{1000 * contact_m:.0f} mm of it): were the taps in view?")
-    res = estimate_sync(tg, ga, tc, ca, max_lag_s=max_lag_s)
-    res.t_ref_ns = int(t0) + int(round(res.t_ref_s * 1e9))
-    if write:
-        set_time_offset(path, res.offset_ns, res.drift_ppm, source=source)
-    return res
+    return estimate_sync(t_glove_s, glove_activity, t_cam_s, cam_activity, max_lag_s=max_lag_s)

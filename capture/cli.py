@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import pkgutil
 import sys
 
@@ -23,7 +24,11 @@ examples:
   capture record --glove emulated --camera replay:DIR --duration 10
   capture info recordings/SESSION.h5
 Run 'capture COMMAND --help' for the options of one command.
+-v / --log-level INFO shows device lifecycle lines (open, lost, reconnect, drops) on stderr.
 """
+
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
+LOG_FORMAT = "capture: %(levelname)s %(name)s: %(message)s"
 
 
 class CommandError(Exception):
@@ -60,6 +65,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"capture {ver}")
     parser.add_argument("--debug", action="store_true",
                         help="show a full traceback on errors (for bug reports)")
+    parser.add_argument("-v", "--verbose", action="count", default=0,
+                        help="log device lifecycle events to stderr (-v: INFO, -vv: DEBUG)")
+    parser.add_argument("--log-level", type=str.upper, choices=LOG_LEVELS, metavar="LEVEL",
+                        help=f"log level on stderr, one of {', '.join(LOG_LEVELS)} (default "
+                             f"WARNING; overrides -v)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for mod in sorted(_command_modules(), key=lambda m: m.NAME):
         p = sub.add_parser(mod.NAME, help=mod.HELP, description=getattr(mod, "DESCRIPTION", mod.HELP),
@@ -69,9 +79,48 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _OneLineFormatter(logging.Formatter):
+    """One line per record: a message's own line breaks are folded (tracebacks are not
+    logged; --debug shows them)."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        return " | ".join(l for l in super().format(record).splitlines() if l.strip())
+
+
+class _StderrHandler(logging.StreamHandler):
+    """Writes to whatever ``sys.stderr`` is at the time of the record (a test or a GUI may
+    have replaced it since the handler was made)."""
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value) -> None:
+        pass
+
+
+def configure_logging(verbose: int = 0, level: str | None = None) -> int:
+    """Log to stderr, one line per record: WARNING by default, INFO with -v, DEBUG with -vv,
+    or ``level``. Returns the level set. Replaces a handler set by an earlier call."""
+    lvl = getattr(logging, level) if level else (
+        logging.WARNING if verbose <= 0 else logging.INFO if verbose == 1 else logging.DEBUG)
+    root = logging.getLogger()
+    for h in list(root.handlers):
+        if getattr(h, "_capture_cli", False):
+            root.removeHandler(h)
+    handler = _StderrHandler()
+    handler.setFormatter(_OneLineFormatter(LOG_FORMAT))
+    handler._capture_cli = True
+    root.addHandler(handler)
+    root.setLevel(lvl)
+    return lvl
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    configure_logging(args.verbose, args.log_level)
     if not getattr(args, "_run", None):
         parser.print_help()
         return 2

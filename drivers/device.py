@@ -4,19 +4,50 @@
 ``read(timeout)``, iteration over timestamped frames, ``counters`` and a static ``discover()``.
 A producer thread (owned by the subclass) calls ``_publish(frame)``; consumers read from a
 bounded queue whose overflow policy drops the oldest frame and counts it.
+
+Every device is built from one config dataclass (``self.config``, validated in its
+``__post_init__``; the recorder stores it in the session) and has a readable ``str()`` used in
+messages (``glove(/dev/ttyUSB0)``, ``oak(1844301...)``, ``replay(path)``, ``synthetic(30 fps)``).
+Lifecycle events (open, lost, reconnect, drop, end) go to the ``events`` deque (the recorder
+copies it into the session's event log) and to the logger of the module that defines the device
+class (``logging.getLogger(type(dev).__module__)``, e.g. ``drivers.glove``).
 """
 from __future__ import annotations
 
+import abc
 import collections
 import enum
+import logging
 import threading
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields, replace
 from typing import Any, Generic, Iterator, TypeVar
 
 from .errors import DeviceError, DeviceLost, DeviceNotFound, EndOfStream  # noqa: F401  (re-exported from drivers.errors)
 
 F = TypeVar("F")
+C = TypeVar("C")
+
+# Event kind -> log level. A loss is worth a warning even when a reconnect follows; the rest is
+# the normal life of a device.
+_EVENT_LEVELS = {"lost": logging.WARNING, "drop": logging.WARNING, "reconnect": logging.INFO,
+                 "end": logging.INFO}
+# Queue-overflow drops are counted per frame; the log gets one summary line per interval.
+_DROP_LOG_INTERVAL_S = 1.0
+
+
+def make_config(cls: type[C], config: C | None, overrides: dict) -> C:
+    """``config`` with ``overrides`` applied (a new instance, validated again), or
+    ``cls(**overrides)`` when no config is given. Unknown keys are a one-line TypeError."""
+    known = {f.name for f in fields(cls)}
+    bad = sorted(set(overrides) - known)
+    if bad:
+        raise TypeError(f"{cls.__name__} has no setting {', '.join(bad)}")
+    if config is None:
+        return cls(**overrides)
+    if not isinstance(config, cls):
+        raise TypeError(f"expected a {cls.__name__}, got {type(config).__name__}")
+    return replace(config, **overrides) if overrides else config
 
 
 class DeviceState(str, enum.Enum):
@@ -35,14 +66,16 @@ class Counters:
     read_errors: int = 0
     reconnects: int = 0
 
-    def as_dict(self) -> dict:
+    def to_dict(self) -> dict:
         return asdict(self)
 
 
-class StreamDevice(Generic[F]):
-    """Base class: frame queue, state, counters. Subclasses implement _open/_close/_run."""
+class StreamDevice(abc.ABC, Generic[F]):
+    """Base class: frame queue, state, counters. Subclasses implement ``_open``, ``_close``,
+    ``_run`` and ``__str__`` (abstract: a subclass missing one cannot be instantiated)."""
 
     kind = "device"
+    config: Any = None
 
     def __init__(self, queue_size: int = 256) -> None:
         self._queue: collections.deque = collections.deque()
@@ -55,20 +88,36 @@ class StreamDevice(Generic[F]):
         self.state = DeviceState.CLOSED
         self.counters = self._make_counters()
         self.events: collections.deque = collections.deque(maxlen=1000)
+        self._drops_logged = 0
+        self._drop_log_t = 0.0
 
     # ---- subclass hooks ---------------------------------------------------------------------
     def _make_counters(self) -> Counters:
         return Counters()
 
+    @abc.abstractmethod
     def _open(self) -> None:
-        raise NotImplementedError
+        """Acquire the source (port, USB device, file); raise DeviceNotFound if it is absent."""
 
+    @abc.abstractmethod
     def _close(self) -> None:
-        raise NotImplementedError
+        """Release what ``_open`` acquired; must not raise for a half-open device."""
 
+    @abc.abstractmethod
     def _run(self) -> None:
         """Producer loop; runs in the device thread until ``self._stop`` is set."""
-        raise NotImplementedError
+
+    @abc.abstractmethod
+    def __str__(self) -> str:
+        """Short name for messages: ``kind(source)``, e.g. ``glove(/dev/ttyUSB0)``."""
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self} {self.state.value}>"
+
+    @property
+    def log(self) -> logging.Logger:
+        """The logger of the module defining this device class."""
+        return logging.getLogger(type(self).__module__)
 
     def describe(self) -> dict:
         """Identifiers and settings for session metadata."""
@@ -83,6 +132,7 @@ class StreamDevice(Generic[F]):
         if self.state is DeviceState.CLOSED:
             self._open()
             self.state = DeviceState.OPEN
+            self.log.info("%s: open", self)
         return self
 
     def start(self) -> "StreamDevice[F]":
@@ -112,6 +162,9 @@ class StreamDevice(Generic[F]):
                 self._close()
             finally:
                 self.state = DeviceState.CLOSED
+                self._log_drops(force=True)
+                self.log.info("%s: closed (%s)", self,
+                              ", ".join(f"{k} {v}" for k, v in self.counters.to_dict().items()))
 
     def __enter__(self):
         return self.open()
@@ -143,7 +196,8 @@ class StreamDevice(Generic[F]):
         while not self._stop.is_set():
             try:
                 handle = connect()
-            except DeviceError:
+            except DeviceError as e:
+                self.log.debug("%s: not back yet: %s", self, e)
                 self._stop.wait(interval_s)
                 continue
             if self._stop.is_set():   # stopped while reconnecting: do not leak the handle
@@ -156,7 +210,24 @@ class StreamDevice(Generic[F]):
         return None
 
     def log_event(self, kind: str, detail: str = "") -> None:
+        """Record a lifecycle event: the ``events`` deque (copied into the session's event log)
+        and this module's logger (one line)."""
         self.events.append((time.monotonic_ns(), kind, detail))
+        level = _EVENT_LEVELS.get(kind, logging.INFO)
+        if self.log.isEnabledFor(level):
+            self.log.log(level, "%s: %s: %s", self, kind, " ".join(str(detail).split()))
+
+    def _log_drops(self, force: bool = False) -> None:
+        """One log line for the queue-overflow drops since the last one (rate-limited)."""
+        n = self.counters.dropped - self._drops_logged
+        if n <= 0:
+            return
+        now = time.monotonic()
+        if force or now - self._drop_log_t >= _DROP_LOG_INTERVAL_S:
+            self._drops_logged = self.counters.dropped
+            self._drop_log_t = now
+            self.log.warning("%s: drop: %d frame(s) dropped from the device queue (the consumer "
+                             "fell behind; %d in all)", self, n, self.counters.dropped)
 
     # ---- producer side ------------------------------------------------------------------------
     def _publish(self, frame: F) -> None:
@@ -164,6 +235,7 @@ class StreamDevice(Generic[F]):
             if len(self._queue) >= self._queue_size:
                 self._queue.popleft()
                 self.counters.dropped += 1
+                self._log_drops()
             self._queue.append(frame)
             self._latest = frame
             self.counters.frames += 1
@@ -181,14 +253,14 @@ class StreamDevice(Generic[F]):
         with self._cond:
             while not self._queue:
                 if self.state is DeviceState.LOST:
-                    raise DeviceLost(f"{self.kind}: {self._error}")
+                    raise DeviceLost(f"{self}: {self._error}")
                 if self.state is DeviceState.FINISHED:
-                    raise EndOfStream(f"{self.kind}: end of stream")
+                    raise EndOfStream(f"{self}: end of stream")
                 if self.state in (DeviceState.CLOSED, DeviceState.OPEN):
-                    raise DeviceError(f"{self.kind} is not streaming (call start())")
+                    raise DeviceError(f"{self} is not streaming (call start())")
                 remaining = None if deadline is None else deadline - time.monotonic()
                 if remaining is not None and remaining <= 0:
-                    raise TimeoutError(f"{self.kind}: no frame within {timeout:.1f} s")
+                    raise TimeoutError(f"{self}: no frame within {timeout:.1f} s")
                 self._cond.wait(remaining if remaining is not None else 0.5)
             return self._queue.popleft()
 
@@ -219,4 +291,4 @@ class StreamDevice(Generic[F]):
         return self._error
 
     def status(self) -> dict[str, Any]:
-        return {"state": self.state.value, **self.counters.as_dict()}
+        return {"state": self.state.value, **self.counters.to_dict()}

@@ -2,18 +2,27 @@
 
 A reader thread does large reads, decodes with ``GloveDecoder`` and publishes ``GloveFrame``s
 to a bounded queue (oldest dropped and counted when the consumer falls behind).
+
+Built from one ``GloveConfig`` (``GloveDevice(GloveConfig(port="/dev/ttyUSB0"))``, or the
+shorthand ``GloveDevice("/dev/ttyUSB0", baudrate=...)``); port ``emulated`` is an
+``EmulatedGlove`` whose virtual glove is configured by ``GloveConfig.emulator``. Source specs
+(``emulated``, a port, a pyserial URL) are parsed by ``drivers.sources``.
 """
 from __future__ import annotations
 
+import numbers
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from .device import Counters, DeviceError, DeviceNotFound, StreamDevice
+from .device import Counters, DeviceError, DeviceNotFound, StreamDevice, make_config
+from .errors import first_line
 from .glove_codec import GloveDecoder
 from .glove_spec import DEFAULT_BAUD, line_rate_bytes_per_s
-from .errors import first_line
+from .virtual_glove import VirtualGlove, VirtualGloveConfig
+
+EMULATED = "emulated"
 
 
 @dataclass(frozen=True)
@@ -36,30 +45,71 @@ class GloveCounters(Counters):
 
 @dataclass
 class GloveConfig:
-    """Glove driver settings (stored verbatim in every session)."""
+    """Glove driver settings (stored verbatim in every session).
 
-    port: str = "emulated"
+    port: a device path (``/dev/ttyUSB0``, ``COM3``), a pyserial URL (``socket://HOST:PORT``) or
+    ``emulated``; baudrate: serial line rate, bit/s; queue_size: frames the driver queue holds
+    before dropping the oldest; reconnect: reopen the port after a read error, every
+    ``reconnect_interval_s`` seconds; read_timeout_s: pyserial read timeout, seconds;
+    emulator: the virtual glove's settings, for port ``emulated`` only (a default one is filled
+    in there).
+    """
+
+    port: str = EMULATED
     baudrate: int = DEFAULT_BAUD
     queue_size: int = 512
     reconnect: bool = False
     reconnect_interval_s: float = 0.5
     read_timeout_s: float = 0.02
+    emulator: VirtualGloveConfig | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.port, str) or not self.port.strip():
+            raise ValueError(f"glove port must be a non-empty string, got {self.port!r}")
+        if not _is_int(self.baudrate) or self.baudrate <= 0:
+            raise ValueError(f"glove baudrate must be a positive integer, got {self.baudrate!r}")
+        if not _is_int(self.queue_size) or self.queue_size < 1:
+            raise ValueError(f"glove queue_size must be an integer >= 1, got {self.queue_size!r}")
+        if not self.reconnect_interval_s > 0:
+            raise ValueError(f"glove reconnect_interval_s must be > 0 s, got "
+                             f"{self.reconnect_interval_s!r}")
+        if not self.read_timeout_s > 0:
+            raise ValueError(f"glove read_timeout_s must be > 0 s, got {self.read_timeout_s!r}")
+        if self.port == EMULATED:
+            if self.emulator is None:
+                self.emulator = VirtualGloveConfig()
+            elif not isinstance(self.emulator, VirtualGloveConfig):
+                raise ValueError("glove emulator settings must be a VirtualGloveConfig")
+        elif self.emulator is not None:
+            raise ValueError(f"emulator settings apply to port {EMULATED!r} only, not "
+                             f"{self.port!r}")
+
+
+def _is_int(x) -> bool:
+    return isinstance(x, numbers.Integral) and not isinstance(x, bool)
 
 
 class GloveDevice(StreamDevice[GloveFrame]):
+    """A glove on a serial port or pyserial URL. ``config``: a GloveConfig, or a port string
+    with GloveConfig fields as keywords."""
+
     kind = "glove"
 
-    def __init__(self, port: str, baudrate: int = DEFAULT_BAUD, queue_size: int = 512,
-                 reconnect: bool = False, reconnect_interval_s: float = 0.5,
-                 read_timeout_s: float = 0.02) -> None:
-        super().__init__(queue_size)
-        self.config = GloveConfig(port, baudrate, queue_size, reconnect, reconnect_interval_s,
-                                  read_timeout_s)
+    def __init__(self, config: GloveConfig | str, **settings) -> None:
+        if isinstance(config, GloveConfig):
+            cfg = make_config(GloveConfig, config, settings)
+        else:
+            cfg = make_config(GloveConfig, None, {"port": config, **settings})
+        super().__init__(cfg.queue_size)
+        self.config = cfg
         self._serial = None
         self.decoder = GloveDecoder()
         self._seq = 0
         self._last_t_ns = 0
-        self._line_rate = line_rate_bytes_per_s(baudrate)
+        self._line_rate = line_rate_bytes_per_s(cfg.baudrate)
+
+    def __str__(self) -> str:
+        return f"glove({self.port})"
 
     def _make_counters(self) -> GloveCounters:
         return GloveCounters()
@@ -152,7 +202,7 @@ class GloveDevice(StreamDevice[GloveFrame]):
         if not self.config.reconnect:
             self._fail(DeviceError(msg))
             return False
-        self.log_event("lost", msg)
+        self.log_event("lost", f"{msg}; reconnecting every {self.config.reconnect_interval_s:g} s")
         # A frame cut by the unplug can never complete; one held back is released.
         self._publish_batch(self.decoder.flush(), time.monotonic_ns())
         ser = self._reconnect(self._connect, self.config.reconnect_interval_s, f"glove on {self.port}")
@@ -179,14 +229,30 @@ class GloveDevice(StreamDevice[GloveFrame]):
 class EmulatedGlove(GloveDevice):
     """A GloveDevice reading a VirtualGlove it starts itself (the port word ``emulated``).
 
-    Frames travel the real path: encoder -> pty -> pyserial -> decoder.
+    Frames travel the real path: encoder -> pty -> pyserial -> decoder. ``config``: a
+    GloveConfig with port ``emulated`` (its ``emulator`` configures the virtual glove);
+    ``emulator_config`` is the shorthand for that field; ``emulator``: a ready VirtualGlove
+    (e.g. the calibration bench) to read instead of building one.
     """
 
-    def __init__(self, emulator_config=None, **kw) -> None:
-        from .virtual_glove import VirtualGlove, VirtualGloveConfig
+    def __init__(self, config: GloveConfig | None = None, *,
+                 emulator_config: VirtualGloveConfig | None = None,
+                 emulator: VirtualGlove | None = None, **settings) -> None:
+        if emulator is not None:
+            emulator_config = emulator.config
+        if emulator_config is not None:
+            settings["emulator"] = emulator_config
+        if config is None:
+            settings.setdefault("port", EMULATED)
+        cfg = make_config(GloveConfig, config, settings)
+        if cfg.port != EMULATED:
+            raise ValueError(f"an emulated glove has port {EMULATED!r}, not {cfg.port!r}")
+        self.emulator = emulator if emulator is not None else VirtualGlove(cfg.emulator)
+        super().__init__(cfg)
 
-        self.emulator = VirtualGlove(emulator_config or VirtualGloveConfig())
-        super().__init__("emulated", **kw)
+    def __str__(self) -> str:
+        path = self.emulator.path
+        return f"glove({EMULATED} {path})" if path else f"glove({EMULATED})"
 
     def _connect(self):
         import serial
@@ -209,12 +275,3 @@ class EmulatedGlove(GloveDevice):
         d.update(emulated=True, device_path=self.emulator.path, pattern=self.emulator.config.pattern,
                  rate_hz=self.emulator.config.rate_hz)
         return d
-
-
-def open_glove(port: str, **kw) -> GloveDevice:
-    """A glove device for a port path, a pyserial URL, or ``emulated`` (starts a virtual glove;
-    keyword ``emulator_config`` configures it). Not yet opened."""
-    if port == "emulated":
-        return EmulatedGlove(**kw)
-    kw.pop("emulator_config", None)
-    return GloveDevice(port, **kw)

@@ -18,8 +18,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field
 from functools import lru_cache
 from importlib import resources
@@ -30,6 +28,7 @@ import numpy as np
 from .glove_spec import ADC_MAX, COLS, ROWS, SAMPLE_MASK, V_FULL_SCALE
 
 from .errors import CalibrationError  # noqa: F401  (re-exported from drivers.errors)
+from .fileio import atomic_write_text  # (calib.files still imports it from here)
 
 CALIB_FORMAT = "vitam-glove-calibration"
 CALIB_MAJOR = 1
@@ -328,25 +327,6 @@ class GloveCalibration:
         text = self.to_csv() if p.suffix.lower() == ".csv" else \
             json.dumps(self.to_json(), indent=1) + "\n"
         atomic_write_text(p, text)
-
-
-def atomic_write_text(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file + rename (no partial file on failure)."""
-    p = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent or ".")
-    try:
-        os.chmod(tmp, 0o644)   # mkstemp creates 0600; calibration files are shared
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
 
 
 @lru_cache(maxsize=1)

@@ -1,6 +1,7 @@
 """Luxonis OAK stereo depth camera as a StreamDevice of :class:`~drivers.camera.DepthFrame`.
 
-``OakCamera(device_id=None, config=OakConfig())``: ``open()`` finds the device (by id; the
+``OakCamera(OakConfig(device_id=...))`` (or the shorthand ``OakCamera(device_id=..., config=...)``):
+``open()`` finds the device (by id; the
 first available one when no id is given), builds the depthai pipeline and starts it; a reader
 thread turns every depth message into a ``DepthFrame`` (uint16 mm, per-frame intrinsics,
 host and device timestamps, sequence number) and publishes it.
@@ -24,13 +25,13 @@ the timestamp mapping.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 import numpy as np
 
 from .camera import DepthFrame, Intrinsics
-from .device import Counters, DeviceError, DeviceLost, DeviceNotFound, StreamDevice
+from .device import Counters, DeviceError, DeviceLost, DeviceNotFound, StreamDevice, make_config
 from .errors import first_line
 
 # Stereo presets of depthai 3.x (dai.node.StereoDepth.PresetMode), checked without importing it.
@@ -98,8 +99,18 @@ class OakConfig:
                              f"{self.min_depth_mm}, {self.max_depth_mm}")
         if int(self.device_queue_size) < 1 or int(self.queue_size) < 1:
             raise ValueError("queue sizes must be >= 1")
+        if self.device_id is not None and (not isinstance(self.device_id, str)
+                                           or not self.device_id.strip()):
+            raise ValueError(f"OAK device_id must be a non-empty string or None, got "
+                             f"{self.device_id!r}")
+        if min(int(self.color_width), int(self.color_height)) < 1:
+            raise ValueError(f"OAK colour size must be positive, got "
+                             f"{self.color_width}x{self.color_height}")
+        for name in ("reconnect_interval_s", "stall_timeout_s", "discovery_timeout_s"):
+            if not float(getattr(self, name)) > 0:
+                raise ValueError(f"OAK {name} must be > 0 s, got {getattr(self, name)!r}")
 
-    def as_dict(self) -> dict:
+    def to_dict(self) -> dict:
         return asdict(self)
 
     @classmethod
@@ -138,15 +149,15 @@ def _format_found(found: list[dict]) -> str:
 
 
 class OakCamera(StreamDevice[DepthFrame]):
-    """An OAK stereo camera. ``dai`` (tests only) replaces the depthai module."""
+    """An OAK stereo camera built from ``config`` (an OakConfig; default settings when None).
+    ``device_id`` overrides the config's; ``dai`` (tests only) replaces the depthai module."""
 
     kind = "oak"
 
-    def __init__(self, device_id: str | None = None, config: OakConfig | None = None, *,
+    def __init__(self, config: OakConfig | None = None, *, device_id: str | None = None,
                  dai=None) -> None:
-        cfg = config or OakConfig()
-        if device_id is not None:
-            cfg = replace(cfg, device_id=str(device_id))
+        cfg = make_config(OakConfig, config, {} if device_id is None else
+                          {"device_id": str(device_id)})
         super().__init__(cfg.queue_size)
         self.config = cfg
         self._dai = dai
@@ -163,6 +174,9 @@ class OakCamera(StreamDevice[DepthFrame]):
 
     def _make_counters(self) -> OakCounters:
         return OakCounters()
+
+    def __str__(self) -> str:
+        return f"oak({self._bound_id or 'first found'})"
 
     @property
     def device_id(self) -> str | None:
@@ -299,9 +313,9 @@ class OakCamera(StreamDevice[DepthFrame]):
             "usb_speed": info.get("usb_speed"),
             "connected_cameras": info.get("connected_cameras"),
             "depthai_version": info.get("depthai_version") or depthai_version(self._dai),
-            "config": self.config.as_dict(),
+            "config": self.config.to_dict(),
             "calibration": info.get("calibration"),
-            "frame_intrinsics": self.last_intrinsics.as_dict() if self.last_intrinsics else None,
+            "frame_intrinsics": self.last_intrinsics.to_dict() if self.last_intrinsics else None,
             "intrinsics_source": self.intrinsics_source,
             "clock_offset_ns": s.clock.offset_ns if s is not None and s.clock else None,
             "timestamps": "t_host_ns: ImgFrame.getTimestamp() (depthai host-synced steady clock)"
@@ -309,12 +323,3 @@ class OakCamera(StreamDevice[DepthFrame]):
                           "getTimestampDevice()",
         }
 
-
-def parse_camera_spec(spec: str) -> str | None:
-    """'oak' -> None (first device), 'oak:ID' -> 'ID'. ValueError for anything else."""
-    s = (spec or "").strip()
-    if s == "oak":
-        return None
-    if s.startswith("oak:") and len(s) > 4:
-        return s[4:]
-    raise ValueError(f"not an OAK camera spec: {spec!r} (use 'oak' or 'oak:DEVICE_ID')")

@@ -81,7 +81,7 @@ class PointCloudConfig:
                                  f"min < max, got {self.crop_box}")
             self.crop_box = (lo, hi)
 
-    def as_dict(self) -> dict:
+    def to_dict(self) -> dict:
         return asdict(self)
 
     @classmethod

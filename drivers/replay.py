@@ -1,41 +1,99 @@
 """Replay and synthetic drivers: recorded or generated data behind the real device interface.
 
-- ``ReplayCamera``: serves a HOT sequence's point clouds (PointFrame, HOT normalised frame) or a
-  session's depth images / point clouds at a chosen rate (or the session's own timing).
-- ``ReplayGlove``: serves a HOT sequence's ``force`` arrays through the inverse calibration
-  (raw counts), or a session's raw counts.
+- ``HotReplayCamera``: serves a HOT sequence's point clouds (PointFrame, HOT normalised frame)
+  at a chosen rate.
+- ``HotReplayGlove``: serves a HOT sequence's ``force`` arrays through the inverse calibration
+  (raw counts).
 - ``SyntheticCamera``: a cheap procedural 640x400 depth scene (a sphere circling in front of a
   box and a wall) for demos, tests and benchmarks.
 
-All are ``StreamDevice``s: open/start/read/latest/iteration/counters/events; finite sources end
-with state FINISHED (read() raises EndOfStream) unless ``loop=True``. Frames get fresh host
-times (time.monotonic_ns() at publication); ``t_device_ns`` is the original time of the frame.
-Reading a session needs sessions.reader, imported lazily (the only drivers -> sessions link,
-for replay only).
+Replaying a recorded session (.h5) needs the session reader, one layer up: ``sessions.replay``
+(``ReplayCamera`` / ``ReplayGlove`` serve a session file or a HOT directory, the ``replay:PATH``
+source spec). Its classes extend the HOT ones here through ``_open_file`` / ``_frame``.
+
+All are ``StreamDevice``s built from one config dataclass (``ReplayCameraConfig``,
+``ReplayGloveConfig``, ``SyntheticCameraConfig``): open/start/read/latest/iteration/counters/
+events; finite sources end with state FINISHED (read() raises EndOfStream) unless
+``loop=True``. Frames get fresh host times (time.monotonic_ns() at publication);
+``t_device_ns`` is the original time of the frame.
 """
 from __future__ import annotations
 
+import abc
+import numbers
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .camera import DepthFrame, Intrinsics, PointFrame
-from .device import DeviceNotFound, DeviceState, StreamDevice
+from .device import DeviceNotFound, DeviceState, StreamDevice, make_config
 from .glove import GloveFrame
+from .glove_convert import default_calibration
+from .hot import HotFormatError, HotSequence, find_sequences
 
 
-def _is_session_file(path: Path) -> bool:
-    try:
-        with open(path, "rb") as f:
-            return f.read(8) == b"\x89HDF\r\n\x1a\n"
-    except OSError:
-        return False
+def _check_int(name: str, value, low: int, allow_none: bool = False) -> None:
+    if value is None and allow_none:
+        return
+    if not isinstance(value, numbers.Integral) or isinstance(value, bool) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
 
 
-def _hot_sequence(path: Path):
-    from .hot import HotFormatError, HotSequence, find_sequences
+def _check_source(source) -> str:
+    if not isinstance(source, (str, Path)) or not str(source).strip():
+        raise ValueError(f"replay needs a source path (a session file or a HOT sequence "
+                         f"directory), got {source!r}")
+    return str(source)
 
+
+def _check_rate(rate_hz) -> None:
+    if rate_hz is not None and not rate_hz > 0:
+        raise ValueError("replay rate must be > 0")
+
+
+@dataclass
+class ReplayCameraConfig:
+    """A replay camera. source: a HOT sequence directory (or a root holding one) or a session
+    file; rate_hz: frames per second (None: a session's recorded timing, 30 fps for HOT);
+    loop: start again at the end; realtime: pace the frames (False: as fast as read);
+    queue_size: frames queued before the oldest is dropped."""
+
+    source: str
+    rate_hz: float | None = None
+    loop: bool = False
+    realtime: bool = True
+    queue_size: int = 64
+
+    def __post_init__(self) -> None:
+        self.source = _check_source(self.source)
+        _check_rate(self.rate_hz)
+        _check_int("replay queue_size", self.queue_size, 1)
+
+
+@dataclass
+class ReplayGloveConfig:
+    """A replay glove. source, rate_hz (None: a session's recorded timing, 40 Hz for HOT), loop,
+    realtime, queue_size: as ReplayCameraConfig; force_scale: factor on a HOT sequence's forces
+    before the inverse calibration."""
+
+    source: str
+    rate_hz: float | None = None
+    force_scale: float = 1.0
+    loop: bool = False
+    realtime: bool = True
+    queue_size: int = 512
+
+    def __post_init__(self) -> None:
+        self.source = _check_source(self.source)
+        _check_rate(self.rate_hz)
+        if not self.force_scale > 0:
+            raise ValueError(f"replay force_scale must be > 0, got {self.force_scale!r}")
+        _check_int("replay queue_size", self.queue_size, 1)
+
+
+def _hot_sequence(path: Path) -> HotSequence:
     try:
         return HotSequence(path)
     except HotFormatError:
@@ -46,41 +104,54 @@ def _hot_sequence(path: Path):
 
 
 class _Paced(StreamDevice):
-    """Shared pacing loop: publish frame i at t0 + i / rate (or at recorded times)."""
+    """Shared pacing loop: publish frame i at t0 + i / rate (or at recorded times).
 
-    def __init__(self, rate_hz: float | None, loop: bool, realtime: bool, queue_size: int) -> None:
-        super().__init__(queue_size)
-        if rate_hz is not None and rate_hz <= 0:
-            raise ValueError("replay rate must be > 0")
-        self.rate_hz = rate_hz
-        self.loop = loop
-        self.realtime = realtime
+    ``rate_hz`` is the rate in use (the config's, or the source's default once opened)."""
+
+    def __init__(self, config) -> None:
+        super().__init__(config.queue_size)
+        self.config = config
+        self.source = Path(config.source)
+        self.rate_hz = config.rate_hz
+        self.loop = config.loop
+        self.realtime = config.realtime
         self._n = 0
         self._times_ns: np.ndarray | None = None   # recorded times, for rate_hz=None
 
+    def __str__(self) -> str:
+        return f"replay({self.source})"
+
+    @abc.abstractmethod
     def _frame(self, i: int, t_host_ns: int, seq: int):
-        raise NotImplementedError
+        """Frame ``i`` of the source, stamped with ``t_host_ns`` and numbered ``seq``."""
 
     def _existing_source(self) -> Path:
         if not self.source.exists():
             raise DeviceNotFound(f"replay source {self.source} does not exist")
         return self.source
 
-    def _open_session(self, stream: str) -> None:
-        """Serve the ``stream`` ("glove" or "camera") of the session file ``self.source``."""
-        p = self.source
-        if not _is_session_file(p):
-            raise DeviceNotFound(f"replay source {p} is neither a session file nor a HOT directory")
-        from sessions.reader import Session
+    def _open(self) -> None:
+        p = self._existing_source()
+        if p.is_file():
+            self._open_file(p)
+        else:
+            try:
+                self._open_hot(_hot_sequence(p))
+            except HotFormatError as e:
+                raise DeviceNotFound(str(e)) from None
 
-        s = Session(p)
-        st = getattr(s, stream)
-        if st is None or not len(st):
-            s.close()
-            raise DeviceNotFound(f"session {p} holds no {stream} frames")
-        self._session = s
-        self._n = len(st)
-        self._times_ns = st.t_host_ns
+    def _open_file(self, path: Path) -> None:
+        """A file source. Here only HOT directories are served; ``sessions.replay`` serves
+        session files."""
+        raise DeviceNotFound(f"replay source {path} is a file, not a HOT directory (session files "
+                             f"are replayed by sessions.replay)")
+
+    @abc.abstractmethod
+    def _open_hot(self, seq: HotSequence) -> None:
+        """Serve the HOT sequence ``seq``."""
+
+    def _close(self) -> None:
+        pass
 
     def _due(self, i: int) -> float:
         if self.rate_hz is None and self._times_ns is not None and len(self._times_ns):
@@ -107,112 +178,78 @@ class _Paced(StreamDevice):
         self.state = DeviceState.FINISHED
         self.log_event("end", f"{self.kind}: replay finished after {seq} frames")
 
+    def __len__(self) -> int:
+        return self._n
 
-class ReplayCamera(_Paced):
-    """Depth/point frames from a HOT sequence directory or a session file.
 
-    rate_hz: publication rate (None: a session's recorded timing; 30 fps for HOT).
-    HOT point clouds are served as float32 PointFrames in the HOT normalised frame
-    (``frame='hot_normalised'``); sessions serve what they hold.
-    """
+class HotReplayCamera(_Paced):
+    """Point frames from a HOT sequence directory (or a root holding one), served as float32
+    PointFrames in the HOT normalised frame (``frame='hot_normalised'``), 30 fps unless
+    ``rate_hz`` says otherwise. ``config``: a ReplayCameraConfig, or a source path with its
+    fields as keywords."""
 
     kind = "camera"
 
-    def __init__(self, source: str | Path, rate_hz: float | None = None, loop: bool = False,
-                 realtime: bool = True, queue_size: int = 64) -> None:
-        super().__init__(rate_hz, loop, realtime, queue_size)
-        self.source = Path(source)
-        self._hot = None
-        self._session = None
-
-    def _open(self) -> None:
-        p = self._existing_source()
-        if p.is_file():
-            self._open_session("camera")
+    def __init__(self, config: ReplayCameraConfig | str | Path, **settings) -> None:
+        if isinstance(config, ReplayCameraConfig):
+            cfg = make_config(ReplayCameraConfig, config, settings)
         else:
-            from .hot import HotFormatError
+            cfg = make_config(ReplayCameraConfig, None, {"source": config, **settings})
+        super().__init__(cfg)
+        self._hot: HotSequence | None = None
 
-            try:
-                self._hot = _hot_sequence(p)
-            except HotFormatError as e:
-                raise DeviceNotFound(str(e)) from None
-            self._n = len(self._hot)
-            if self.rate_hz is None:
-                self.rate_hz = 30.0
-
-    def _close(self) -> None:
-        if self._session is not None:
-            self._session.close()
-            self._session = None
+    def _open_hot(self, seq: HotSequence) -> None:
+        self._hot = seq
+        self._n = len(seq)
+        if self.rate_hz is None:
+            self.rate_hz = 30.0
 
     def _frame(self, i: int, t_host_ns: int, seq: int):
-        if self._hot is not None:
-            pts = self._hot[i].pointcloud()["points"]
-            t_dev = int(round(i * 1e9 / (self.rate_hz or 30.0)))
-            return PointFrame(np.asarray(pts, dtype=np.float32), t_host_ns, t_dev, seq,
-                              frame="hot_normalised")
-        fr = self._session.camera.frame(i)
-        if isinstance(fr, DepthFrame):
-            return DepthFrame(fr.depth, fr.intrinsics, t_host_ns, fr.t_device_ns, seq)
-        return PointFrame(np.asarray(fr.points, dtype=np.float32), t_host_ns, fr.t_device_ns, seq,
-                          fr.frame)
+        pts = self._hot[i].pointcloud()["points"]
+        t_dev = int(round(i * 1e9 / (self.rate_hz or 30.0)))
+        return PointFrame(np.asarray(pts, dtype=np.float32), t_host_ns, t_dev, seq,
+                          frame="hot_normalised")
 
-    def __len__(self) -> int:
-        return self._n
+    def _source_type(self) -> str:
+        return "hot"
 
     def describe(self) -> dict:
         return {"kind": self.kind, "replay": str(self.source), "rate_hz": self.rate_hz,
-                "loop": self.loop, "frames": self._n,
-                "source_type": "session" if self._session is not None else "hot"}
+                "loop": self.loop, "frames": self._n, "source_type": self._source_type()}
 
 
-class ReplayGlove(_Paced):
+class HotReplayGlove(_Paced):
     """Glove frames from a HOT sequence's ``force`` (through the inverse calibration, times
-    ``force_scale``) or a session's raw counts. rate_hz None: a session's recorded timing
-    (40 Hz for HOT)."""
+    ``force_scale``), 40 Hz unless ``rate_hz`` says otherwise. ``calibration``: the table whose
+    inverse turns forces into raw counts (default: the built-in one). ``config``: a
+    ReplayGloveConfig, or a source path with its fields as keywords."""
 
     kind = "glove"
 
-    def __init__(self, source: str | Path, rate_hz: float | None = None, calibration=None,
-                 force_scale: float = 1.0, loop: bool = False, realtime: bool = True,
-                 queue_size: int = 512) -> None:
-        super().__init__(rate_hz, loop, realtime, queue_size)
-        self.source = Path(source)
-        self.calibration = calibration
-        self.force_scale = float(force_scale)
-        self._raw: np.ndarray | None = None
-        self._session = None
-
-    def _open(self) -> None:
-        p = self._existing_source()
-        if p.is_file():
-            self._open_session("glove")
+    def __init__(self, config: ReplayGloveConfig | str | Path, *, calibration=None,
+                 **settings) -> None:
+        if isinstance(config, ReplayGloveConfig):
+            cfg = make_config(ReplayGloveConfig, config, settings)
         else:
-            from .glove_convert import default_calibration
-            from .hot import HotFormatError
+            cfg = make_config(ReplayGloveConfig, None, {"source": config, **settings})
+        super().__init__(cfg)
+        self.calibration = calibration
+        self.force_scale = float(cfg.force_scale)
+        self._raw: np.ndarray | None = None
 
-            try:
-                seq = _hot_sequence(p)
-                forces = seq.forces()
-            except HotFormatError as e:
-                raise DeviceNotFound(str(e)) from None
-            calib = self.calibration or default_calibration()
-            self._raw = calib.raw_from_force(forces * self.force_scale)
-            self._n = len(self._raw)
-            if self.rate_hz is None:
-                self.rate_hz = 40.0
-
-    def _close(self) -> None:
-        if self._session is not None:
-            self._session.close()
-            self._session = None
+    def _open_hot(self, seq: HotSequence) -> None:
+        try:
+            forces = seq.forces()
+        except HotFormatError as e:
+            raise DeviceNotFound(str(e)) from None
+        calib = self.calibration or default_calibration()
+        self._raw = calib.raw_from_force(forces * self.force_scale)
+        self._n = len(self._raw)
+        if self.rate_hz is None:
+            self.rate_hz = 40.0
 
     def _frame(self, i: int, t_host_ns: int, seq: int) -> GloveFrame:
-        raw = self._raw[i] if self._raw is not None else self._session.glove.raw(i)
-        return GloveFrame(np.array(raw, dtype=np.uint16), t_host_ns, seq)
-
-    def __len__(self) -> int:
-        return self._n
+        return GloveFrame(np.array(self._raw[i], dtype=np.uint16), t_host_ns, seq)
 
     @property
     def byte_order(self):
@@ -223,27 +260,56 @@ class ReplayGlove(_Paced):
                 "loop": self.loop, "frames": self._n, "force_scale": self.force_scale}
 
 
+@dataclass
+class SyntheticCameraConfig:
+    """The procedural depth camera. fps: frames per second; width, height: image size, pixels;
+    cycle: distinct images rendered at open and repeated (cheap at any rate); frames: stop
+    (FINISHED) after that many (None: run until stopped); seed: noise seed; queue_size: frames
+    queued before the oldest is dropped."""
+
+    fps: float = 30.0
+    width: int = 640
+    height: int = 400
+    cycle: int = 60
+    frames: int | None = None
+    seed: int = 0
+    queue_size: int = 64
+
+    def __post_init__(self) -> None:
+        if isinstance(self.fps, bool) or not isinstance(self.fps, numbers.Real) or not self.fps > 0:
+            raise ValueError("fps must be > 0")
+        _check_int("synthetic camera width", self.width, 1)
+        _check_int("synthetic camera height", self.height, 1)
+        _check_int("synthetic camera cycle", self.cycle, 1)
+        _check_int("synthetic camera frames", self.frames, 0, allow_none=True)
+        _check_int("synthetic camera seed", self.seed, 0)
+        _check_int("synthetic camera queue_size", self.queue_size, 1)
+
+
 SYNTHETIC_INTRINSICS = Intrinsics(640, 400, 400.0, 400.0, 319.5, 199.5)
 
 
 class SyntheticCamera(StreamDevice):
     """Procedural depth (uint16 mm): a wall at 900 mm, a box on the left, a sphere circling in
     front, with depth-dependent noise and a few holes. Frames cycle through ``cycle`` precomputed
-    images (cheap enough for 90 fps benchmarks). ``frames``: stop (FINISHED) after that many."""
+    images (cheap enough for 90 fps benchmarks). ``frames``: stop (FINISHED) after that many.
+    ``config``: a SyntheticCameraConfig, or its fields as keywords."""
 
     kind = "camera"
 
-    def __init__(self, fps: float = 30.0, width: int = 640, height: int = 400, cycle: int = 60,
-                 frames: int | None = None, seed: int = 0, queue_size: int = 64) -> None:
-        super().__init__(queue_size)
-        if fps <= 0:
-            raise ValueError("fps must be > 0")
-        self.fps = float(fps)
-        self.intrinsics = SYNTHETIC_INTRINSICS.scaled(width, height)
-        self.cycle = max(1, int(cycle))
-        self.frames = frames
-        self.seed = seed
+    def __init__(self, config: SyntheticCameraConfig | None = None, **settings) -> None:
+        cfg = make_config(SyntheticCameraConfig, config, settings)
+        super().__init__(cfg.queue_size)
+        self.config = cfg
+        self.fps = float(cfg.fps)
+        self.intrinsics = SYNTHETIC_INTRINSICS.scaled(cfg.width, cfg.height)
+        self.cycle = cfg.cycle
+        self.frames = cfg.frames    # an attribute, not the config: a subclass may change it
+        self.seed = cfg.seed
         self._images: list[np.ndarray] = []
+
+    def __str__(self) -> str:
+        return f"synthetic({self.fps:g} fps)"
 
     def _open(self) -> None:
         self._images = [self.render(i) for i in range(self.cycle)]
@@ -296,4 +362,4 @@ class SyntheticCamera(StreamDevice):
     def describe(self) -> dict:
         return {"kind": self.kind, "synthetic": True, "fps": self.fps,
                 "width": self.intrinsics.width, "height": self.intrinsics.height,
-                "intrinsics": self.intrinsics.as_dict()}
+                "intrinsics": self.intrinsics.to_dict()}

@@ -33,17 +33,58 @@ BOOT_LINES = (b"ets Jun  8 2016 00:22:57\r\n", b"Initializing Wi-Fi\r\n",
 
 @dataclass
 class VirtualGloveConfig:
+    """Settings of a virtual glove (stored in the session as the glove's ``emulator``).
+
+    rate_hz: frames per second asked for (the baud budget may cap it, see effective_rate);
+    byte_order: firmware byte order, ``little`` or ``big``; pattern: ``press`` (synthetic
+    grasp), ``wave`` (travelling wave) or ``hot:DIR`` (a HOT sequence's forces); faults: any of
+    FAULTS, injected with probability ``fault_rate`` per frame; duration_s / frames: stop after
+    that long / that many frames (frames wins; None: run until stopped); baudrate: emulated line
+    rate for pacing, bit/s (0 = unlimited); seed: noise and fault seed; hot_force_scale: HOT
+    "normalised pressure" -> calibration force units; stamp: write the frame index into the two
+    never-connected cells.
+    """
+
     rate_hz: float = DEFAULT_RATE_HZ
     byte_order: str = "little"
-    pattern: str = "press"          # press | wave | hot:DIR
+    pattern: str = "press"
     faults: tuple[str, ...] = ()
-    fault_rate: float = 0.05        # probability per frame of one of the enabled faults
+    fault_rate: float = 0.05
     duration_s: float | None = None
-    frames: int | None = None       # stop after this many frames (overrides duration)
-    baudrate: int = DEFAULT_BAUD    # byte budget; 0 = unlimited
+    frames: int | None = None
+    baudrate: int = DEFAULT_BAUD
     seed: int = 0
-    hot_force_scale: float = 1.0    # HOT "normalised pressure" -> calibration force units
+    hot_force_scale: float = 1.0
     stamp: bool = True
+
+    def __post_init__(self) -> None:
+        if self.byte_order not in ("little", "big"):
+            raise ValueError("byte_order must be 'little' or 'big'")
+        if not self.rate_hz > 0:
+            raise ValueError("rate must be > 0 Hz")
+        p = self.pattern if isinstance(self.pattern, str) else ""
+        known = p in ("press", "wave") or (p.startswith("hot:") and len(p) > 4)
+        if not known:
+            raise ValueError(f"unknown pattern {self.pattern!r} (press, wave or hot:DIR)")
+        if isinstance(self.faults, str):
+            self.faults = parse_faults(self.faults)
+        else:
+            self.faults = tuple(self.faults)
+            bad = [f for f in self.faults if f not in FAULTS]
+            if bad:
+                raise ValueError(f"unknown fault(s) {', '.join(map(str, bad))}; choose from "
+                                 f"{', '.join(FAULTS)}")
+        if not 0 <= self.fault_rate <= 1:
+            raise ValueError(f"fault_rate must be between 0 and 1, got {self.fault_rate!r}")
+        if self.duration_s is not None and not self.duration_s > 0:
+            raise ValueError(f"duration must be > 0 s, got {self.duration_s!r}")
+        if self.frames is not None and (int(self.frames) != self.frames or self.frames < 0):
+            raise ValueError(f"frames must be an integer >= 0, got {self.frames!r}")
+        if int(self.baudrate) != self.baudrate or self.baudrate < 0:
+            raise ValueError(f"baudrate must be an integer >= 0 (0 = unlimited), got "
+                             f"{self.baudrate!r}")
+        if not self.hot_force_scale > 0:
+            raise ValueError(f"hot_force_scale must be > 0, got {self.hot_force_scale!r}")
 
 
 @dataclass
@@ -72,10 +113,6 @@ class VirtualGlove:
                  layout: GloveLayout | None = None,
                  calibration: GloveCalibration | None = None, **kw) -> None:
         self.config = config or VirtualGloveConfig(**kw)
-        if self.config.byte_order not in ("little", "big"):
-            raise ValueError("byte_order must be 'little' or 'big'")
-        if self.config.rate_hz <= 0:
-            raise ValueError("rate must be > 0 Hz")
         self.layout = layout or default_layout()
         self.calib = calibration or default_calibration()
         self.stats = VirtualGloveStats()

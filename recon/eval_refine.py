@@ -24,12 +24,15 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Literal, get_args
 
 import numpy as np
 
+from drivers.glove_spec import COLS, ROWS
 from drivers.hot import HotFormatError, HotSequence, find_sequences
 
 from . import metrics as M
+from .force_hand import HotHandForward
 from .force_opt import (NET_SIGMA_FINGER_RAD, NET_SIGMA_GLOBAL_RAD, NET_SIGMA_TRANS_M,
                         ForceOptConfig, ObjectBatch, StreamingRefiner, refine)
 
@@ -40,7 +43,8 @@ NOISE_FINGER_RAD = NET_SIGMA_FINGER_RAD
 """Finger-joint noise sigmas (twist, flexion, abduction), radians, in each joint's anatomical
 frame (the hand model's limit frames): a network's finger errors are mostly flexion."""
 PAPER_NET_ONLY_MPJPE_MM = 13.6
-NOISE_MODELS = ("pose", "joints")
+NoiseModel = Literal["pose", "joints"]
+NOISE_MODELS: tuple[str, ...] = get_args(NoiseModel)
 """``pose``: the parameter-space model above (default). ``joints``: the paper's net pipeline
 (PVN3D-style per-joint voting, then inverse kinematics): every GT joint (21) gets independent
 N(0, (alpha mm)^2 I3) noise, and the start pose is the least-squares IK fit of the hand model
@@ -74,14 +78,22 @@ class GTSequence:
 
     name: str
     path: Path
-    scale: float                    # s (metres per n.u.)
-    centre: np.ndarray              # c (3,) metres
-    pose: np.ndarray                # (T, 48) GT axis-angle, MANO order, flat-hand mean
-    trans: np.ndarray               # (T, 3) GT translation, metres
-    forces: np.ndarray              # (T, 24, 48)
-    obj_vertices: list[np.ndarray]  # T x (V, 3) metres
-    faces: np.ndarray               # (F, 3)
-    hand_vertices: np.ndarray | None = None  # (T, Vh, 3) metres from pc_hand (a check only)
+    scale: float
+    """s: metres per normalised unit (docs/hot-format.md)."""
+    centre: np.ndarray
+    """c (3,): the normalisation centre, metres."""
+    pose: np.ndarray
+    """(T, 48) GT axis-angle, MANO order, flat-hand mean."""
+    trans: np.ndarray
+    """(T, 3) GT translation, metres."""
+    forces: np.ndarray
+    """(T, ROWS, COLS) the tactile arrays (HOT force units; zeros where a frame has none)."""
+    obj_vertices: list[np.ndarray]
+    """T x (V, 3) GT object vertices, metres."""
+    faces: np.ndarray
+    """(F, 3) the object mesh's triangles (one topology for the sequence)."""
+    hand_vertices: np.ndarray | None = None
+    """(T, Vh, 3) GT hand vertices, metres, from pc_hand (only to check the convention)."""
 
     @property
     def frames(self) -> int:
@@ -115,7 +127,7 @@ def load_gt_sequence(path: str | Path, max_frames: int | None = None) -> GTSeque
         trans.append(mano[0])
         pose.append(mano[1:].reshape(48))
         f = pc.get("force")
-        forces.append(np.zeros((24, 48)) if f is None else np.asarray(f, dtype=np.float64))
+        forces.append(np.zeros((ROWS, COLS)) if f is None else np.asarray(f, dtype=np.float64))
         objs.append(np.asarray(pts["points_obj"], dtype=np.float64) * s + c)
         if "pc_hand" in pts:
             hands.append(np.asarray(pts["pc_hand"], dtype=np.float64) * s + c)
@@ -211,8 +223,9 @@ def _perturb_joints(seqs, hand, noise_mm: float, seed: int, corr: float = 0.0):
     return [p for p, _ in out], [t for _, t in out], a
 
 
-def perturb(seqs: list[GTSequence], hand, noise_mm: float, seed: int, model: str = "pose",
-            corr: float = 0.0) -> tuple[list[np.ndarray], list[np.ndarray], float]:
+def perturb(seqs: list[GTSequence], hand, noise_mm: float, seed: int,
+            model: NoiseModel = "pose", corr: float = 0.0
+            ) -> tuple[list[np.ndarray], list[np.ndarray], float]:
     """Noisy start poses and translations for every sequence; returns (poses, trans, alpha).
 
     ``alpha`` scales the unit noise so that the mean start MPJPE over all frames is noise_mm.
@@ -258,6 +271,10 @@ def perturb(seqs: list[GTSequence], hand, noise_mm: float, seed: int, model: str
 # ---- evaluation -----------------------------------------------------------------------------
 @dataclass
 class EvalReport:
+    """One evaluation run: pooled metrics before/after (``mpjpe_mm``, ``pd_mm``, ``ciou_pct``),
+    timing, the noise draw and the config (``ForceOptConfig.to_dict()``), and the same per
+    sequence."""
+
     before: dict
     after: dict
     ms_per_frame: float
@@ -271,8 +288,8 @@ class EvalReport:
     config: dict
     per_sequence: list[dict] = field(default_factory=list)
 
-    def to_json(self) -> dict:
-        """The ``capture eval refine --json`` object."""
+    def to_dict(self) -> dict:
+        """The ``capture eval refine --json`` object (JSON-ready)."""
         return {"before": self.before, "after": self.after, "ms_per_frame": self.ms_per_frame,
                 "frames": self.frames, "mode": self.mode, "pairs": self.pairs}
 
@@ -289,9 +306,9 @@ def _pooled(per_seq: list[M.HandMetrics]) -> dict:
 def detect_convention(seq: GTSequence, hand) -> str:
     """Which posing convention reproduces the sequence's GT hand vertices ('hot' or 'model').
 
-    HOT data poses the model with R_fix (docs/hot-format.md); the simulator writes poses in its
-    object frame without it. Decided on the first frame from the mean vertex error; 'hot' when
-    the data has no hand vertices.
+    HOT data poses the model with R_fix (docs/hot-format.md), as the simulator does; data posed
+    in the model's own frame (without R_fix) is recognised too. Decided on the first frame from
+    the mean vertex error; 'hot' when the data has no hand vertices.
     """
     if seq.hand_vertices is None or not hasattr(hand, "with_convention"):
         return getattr(hand, "convention", "hot")
@@ -316,7 +333,7 @@ class Evaluator:
     """Holds the data, the hand and the noisy start, so several configs share them."""
 
     def __init__(self, seqs: list[GTSequence], hand, noise_mm: float = PAPER_NET_ONLY_MPJPE_MM,
-                 seed: int = 0, noise_model: str = "pose", noise_corr: float = 0.0) -> None:
+                 seed: int = 0, noise_model: NoiseModel = "pose", noise_corr: float = 0.0) -> None:
         if not seqs:
             raise ValueError("no sequences to evaluate")
         if hasattr(hand, "with_convention"):
@@ -395,7 +412,7 @@ def _stream(hand, config, pose, trans, seq: GTSequence, forces):
 def evaluate(data: str | Path, config: ForceOptConfig | None = None,
              noise_mm: float = PAPER_NET_ONLY_MPJPE_MM, seed: int = 0, hand=None,
              max_sequences: int | None = None, max_frames: int | None = None,
-             noise_model: str = "pose", progress=None, noise_corr: float = 0.0,
+             noise_model: NoiseModel = "pose", progress=None, noise_corr: float = 0.0,
              streaming: bool = False) -> EvalReport:
     """Load, perturb, refine and report (the ``capture eval refine`` core).
 
@@ -424,7 +441,7 @@ def _prepared(seqs, hand, noise_mm, seed, noise_model, noise_corr, progress, run
 def ablation(data: str | Path, config: ForceOptConfig | None = None,
              noise_mm: float = PAPER_NET_ONLY_MPJPE_MM, seed: int = 0, hand=None,
              max_sequences: int | None = None, max_frames: int | None = None,
-             variants: dict | None = None, noise_model: str = "pose", progress=None,
+             variants: dict | None = None, noise_model: NoiseModel = "pose", progress=None,
              noise_corr: float = 0.0) -> dict[str, EvalReport]:
     """The paper's ablation table on the same data and noisy start (``progress`` as in
     ``evaluate``, over all variants)."""
@@ -440,6 +457,4 @@ def ablation(data: str | Path, config: ForceOptConfig | None = None,
 
 def default_hand():
     """The built-in hand model in the HOT posing convention (recon.force_hand)."""
-    from .force_hand import HotHandForward
-
     return HotHandForward.load()

@@ -16,22 +16,29 @@ All outputs in metres.
 """
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 import torch
 
-from .force_opt import HandPoints
+from drivers.glove_layout import N_REGIONS
 
-R_FIX = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-"""(x, y, z) -> (z, x, y): the HOT data's fixed rotation applied to the posed model."""
+from . import hand
+from .force_opt import HandPoints
+from .hand.hot_adapter import R_FIX  # (x, y, z) -> (z, x, y), the HOT data's fixed rotation
+from .hand.skeleton import TIP_PARENTS
+from .hand.skinning import axis_angle_to_matrix, skin
+
+Convention = Literal["hot", "model"]
+"""``hot``: world = R_fix @ model(pose) + trans (HOT data, docs/hot-format.md); ``model``: the
+hand model's own frame, world = model(pose) + trans."""
 
 
 class HotHandForward:
     """Differentiable hand poser for the optimiser and numpy poser for the metrics."""
 
-    def __init__(self, model, convention: str = "hot") -> None:
+    def __init__(self, model, convention: Convention = "hot") -> None:
         """``model``: a recon.hand HandModel (built-in vitam-hand; no pose blend shapes)."""
-        from drivers.glove_layout import N_REGIONS
-
         if convention not in ("hot", "model"):
             raise ValueError("convention must be 'hot' or 'model'")
         if getattr(model, "_pose_blend", None) is not None:
@@ -78,13 +85,11 @@ class HotHandForward:
         self._order = [flat.index(j) for j in range(16)]
 
     @classmethod
-    def load(cls, name: str = "vitam-hand", convention: str = "hot") -> "HotHandForward":
+    def load(cls, name: str = "vitam-hand", convention: Convention = "hot") -> "HotHandForward":
         """The named recon.hand model (default: the built-in vitam-hand, right)."""
-        from . import hand
-
         return cls(hand.load(name), convention)
 
-    def with_convention(self, convention: str) -> "HotHandForward":
+    def with_convention(self, convention: Convention) -> "HotHandForward":
         return self if convention == self.convention else type(self)(self.model, convention)
 
     def limit_loss(self, pose: torch.Tensor) -> torch.Tensor:
@@ -111,8 +116,6 @@ class HotHandForward:
         levels of five finger joints), written as three batched matmuls: the optimiser calls it
         every iteration, where per-op overhead dominates at small batch sizes.
         """
-        from .hand.skinning import axis_angle_to_matrix
-
         B = pose.shape[0]
         rot = axis_angle_to_matrix(pose.reshape(B, 16, 3))
         J = self.J.to(pose.dtype)
@@ -164,16 +167,12 @@ class HotHandForward:
 
     def vertices_t(self, pose: torch.Tensor, trans: torch.Tensor) -> torch.Tensor:
         """(B, V, 3) skinned vertices, differentiable."""
-        from .hand.skinning import skin
-
         Rw, Jp, _ = self._fk(pose)
         v = skin(self.v_template.to(pose), self.weights.to(pose), Rw, Jp, self.J.to(pose))
         return self._world(v, trans)
 
     def joints_t(self, pose: torch.Tensor, trans: torch.Tensor) -> torch.Tensor:
         """(B, 21, 3): 16 joints then 5 tips (MANO order), differentiable."""
-        from .hand.skeleton import TIP_PARENTS
-
         Rw, Jp, _ = self._fk(pose)
         par = list(TIP_PARENTS)
         tips = Jp[:, par] + (Rw[:, par] @ (self.tips.to(pose) - self.J.to(pose)[par])[..., None])[..., 0]

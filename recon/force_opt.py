@@ -34,16 +34,32 @@ the hand model must pose into the same frame).
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
-from typing import Callable, Protocol
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Callable, Literal, Protocol, get_args
 
 import numpy as np
 import torch
 
+from drivers.glove_layout import N_REGIONS, default_layout
+from drivers.glove_spec import COLS, ROWS
+
 from . import energies as en
 
-MODES = ("tactile", "fixed", "off")
-PRIORS = ("net", "paper")
+Mode = Literal["tactile", "fixed", "off"]
+"""Where the per-point forces M_j come from: the glove (``tactile``), a constant near the object
+(``fixed``, the paper's fixed-M ablation) or no optimisation at all (``off``)."""
+Pairs = Literal["keypoints", "vertices"]
+"""Which hand points pair with the object: the 22 region keypoints or every hand vertex (the
+paper's ablation)."""
+Prior = Literal["net", "paper"]
+"""L_o's metric (``prior_parameterisation``)."""
+Limits = Literal["paper", "model"]
+"""L_r's joint limits: twist + |angle| > pi/2 (``paper``) or twist + the hand model's
+anatomical limits (``model``)."""
+MODES: tuple[str, ...] = get_args(Mode)
+PAIRS: tuple[str, ...] = get_args(Pairs)
+PRIORS: tuple[str, ...] = get_args(Prior)
+LIMITS: tuple[str, ...] = get_args(Limits)
 NET_SIGMA_TRANS_M = 0.005
 NET_SIGMA_GLOBAL_RAD = 0.05
 NET_SIGMA_FINGER_RAD = (0.03, 0.15, 0.05)
@@ -52,89 +68,156 @@ NET_SIGMA_FINGER_RAD = (0.03, 0.15, 0.05)
 abduction) components (radians) in the joint's anatomical frame - a net's finger errors are
 mostly flexion. L_o's default metric (``prior="net"``) and the evaluation's noise model
 (recon.eval_refine) both use it; with a trained net, set them from its validation errors."""
-PAIRS = ("keypoints", "vertices")
 _SHIFT_M = 1000.0  # x offset between frames in the shared KD-tree (>> any object size)
 
 
 @dataclass
 class ForceOptConfig:
-    """Every setting of the optimisation; stored (``asdict``) with every result."""
+    """Every setting of the optimisation; stored (``to_dict``) with every result.
 
-    mode: str = "tactile"           # tactile | fixed | off
-    pairs: str = "keypoints"        # keypoints | vertices (paper's ablation)
-    radius_m: float = 0.005         # ball-query radius R
-    l_hat_m: float = en.L_HAT_M     # barrier threshold
-    l_min_m: float = en.L_MIN_M     # clamp for kappa and the barrier's log
-    max_neighbours: int = 4         # ball query keeps the nearest <= this many vertices within R
-    inside_nearest: bool = True     # an inside hand point always pairs with its nearest vertex
-    force_reach_m: float = 0.05     # > radius: a point with force and no vertex within R pairs
-                                    # with its nearest vertex up to this distance (0: off)
-    fixed_force: float = 0.5        # fixed-M mode: M_j for regions near the object
-    fixed_contact_m: float = 0.003  # fixed-M mode: "near" = keypoint within 3 mm of the object
-    force_scale: float = 1.0        # M_j = force_scale * mean region force (tactile mode)
-    force_threshold: float = 0.0    # region forces <= this count as no force
-    contact_keypoints: bool = True  # tactile mode: the keypoint of a region with force is the
-                                    # force-weighted centroid of its taxels (where it touches),
-                                    # not the mean of all its taxels (needs hand.region_basis)
-    contact_power: float = 1.0      # taxel weight = force ** contact_power
+    Validated on construction (``__post_init__``); ``validate()`` checks again after fields
+    were changed in place. Lengths in metres, angles in radians, forces in the calibration's
+    units.
+    """
+
+    mode: Mode = "tactile"
+    """tactile (the glove's forces) | fixed (``fixed_force`` near the object) | off."""
+    pairs: Pairs = "keypoints"
+    """keypoints (22 region keypoints) | vertices (every hand vertex; the paper's ablation)."""
+    radius_m: float = 0.005
+    """Ball-query radius R: object vertices within it pair with a hand point."""
+    l_hat_m: float = en.L_HAT_M
+    """Barrier threshold l_hat."""
+    l_min_m: float = en.L_MIN_M
+    """Clamp for kappa and the barrier's log."""
+    max_neighbours: int = 4
+    """The ball query keeps the nearest <= this many vertices within R."""
+    inside_nearest: bool = True
+    """An inside hand point always pairs with its nearest vertex (even beyond R)."""
+    force_reach_m: float = 0.05
+    """> radius: a point with force and no vertex within R pairs with its nearest vertex up to
+    this distance (0: off)."""
+    fixed_force: float = 0.5
+    """Fixed-M mode: M_j for regions near the object."""
+    fixed_contact_m: float = 0.003
+    """Fixed-M mode: "near" = keypoint within this distance of the object (or inside)."""
+    force_scale: float = 1.0
+    """Tactile mode: M_j = force_scale * mean region force."""
+    force_threshold: float = 0.0
+    """Region forces <= this count as no force."""
+    contact_keypoints: bool = True
+    """Tactile mode: the keypoint of a region with force is the force-weighted centroid of its
+    taxels (where it touches), not the mean of all its taxels (needs ``hand.region_basis``)."""
+    contact_power: float = 1.0
+    """Taxel weight = force ** contact_power (contact keypoints)."""
     lr: float = 2e-3
+    """Adam's learning rate (in optimisation units, ``prior_parameterisation``)."""
     iterations: int = 100
+    """Adam iterations of a batched refinement."""
     refresh_every: int = 5
-    limits: str = "model"           # L_r: "paper" (twist + |angle| > pi/2) or "model" (twist +
-                                    # the hand model's anatomical joint limits)
-    use_e: bool = True              # ablation switches
+    """Pairs (ball query, inside signs) are recomputed every this many iterations."""
+    limits: Limits = "model"
+    """L_r: "paper" (twist + |angle| > pi/2) or "model" (twist + the hand model's anatomical
+    joint limits)."""
+    use_e: bool = True
+    """Ablation switch: the relative energy E."""
     use_b: bool = True
+    """Ablation switch: the barrier B."""
     use_lr: bool = True
+    """Ablation switch: the joint-limit loss L_r."""
     use_lo: bool = True
-    w_e: float = 20000.0            # per-term weights (the paper leaves them open; chosen on
-    w_b: float = 300.0              # development data, docs/force-optimisation.md)
+    """Ablation switch: the prior L_o."""
+    w_e: float = 20000.0
+    """Weight of E (the paper leaves the weights open; chosen on development data,
+    docs/force-optimisation.md)."""
+    w_b: float = 300.0
+    """Weight of B."""
     w_r: float = 1.0
+    """Weight of L_r."""
     w_o: float = 0.01
-    optimise_fingers: bool = True   # which parameters move
+    """Weight of L_o."""
+    optimise_fingers: bool = True
+    """The 15 finger joints move."""
     optimise_global_rot: bool = True
+    """The global rotation moves."""
     optimise_trans: bool = True
-    trans_unit_m: float = 0.1       # prior "paper": translation is optimised (and counted in
-                                    # L_o) in these units (Adam step ~ lr)
-    prior: str = "net"              # L_o's metric: "net" = Mahalanobis with the visual net's
-                                    # error scales below, optimised in whitened units; "paper"
-                                    # = ||theta* - theta||^2 in radians (+ trans_unit_m)
+    """The translation moves."""
+    trans_unit_m: float = 0.1
+    """Prior "paper": translation is optimised (and counted in L_o) in these units (an Adam
+    step moves ~lr of them); also the translation unit of the temporal term."""
+    prior: Prior = "net"
+    """L_o's metric: "net" = Mahalanobis with the visual net's error scales below, optimised in
+    whitened units; "paper" = ||theta* - theta||^2 in radians (+ trans_unit_m)."""
     prior_sigma_trans_m: float = NET_SIGMA_TRANS_M
+    """Prior "net": the net's translation error per axis (one sigma)."""
     prior_sigma_global_rad: float = NET_SIGMA_GLOBAL_RAD
+    """Prior "net": the net's global-rotation error per axis (one sigma)."""
     prior_sigma_finger_rad: tuple[float, float, float] = NET_SIGMA_FINGER_RAD
-    prior_step: float = 10.0        # prior "net": one optimisation unit = prior_step sigmas
-                                    # (an Adam step moves ~ lr * prior_step sigmas)
-    temporal_weight: float = 0.0    # optional smoothness between consecutive frames (off)
-    detach_kappa: bool = False      # treat kappa as a constant per iteration
-    stream_iterations: int = 25     # iterations per frame of the streaming entry point (it
-                                    # starts from part of the previous frame's correction)
-    stream_carry: float = 0.5       # fraction of the previous correction it starts from
-                                    # (StreamingRefiner; 0 = cold start, 1 = all of it)
-    threads: int | None = 1         # torch threads for the optimisation (small tensors: one
-                                    # thread is as fast and immune to contention; None: torch's)
+    """Prior "net": the net's finger-joint error (twist, flexion, abduction), one sigma each."""
+    prior_step: float = 10.0
+    """Prior "net": one optimisation unit = prior_step sigmas (an Adam step moves ~ lr *
+    prior_step sigmas)."""
+    temporal_weight: float = 0.0
+    """Optional smoothness between consecutive frames (0: off, frames independent)."""
+    detach_kappa: bool = False
+    """Treat kappa as a constant per iteration."""
+    stream_iterations: int = 25
+    """Iterations per frame of the streaming entry point (it starts from part of the previous
+    frame's correction)."""
+    stream_carry: float = 0.5
+    """Fraction of the previous correction the streaming entry point starts from
+    (StreamingRefiner; 0 = cold start, 1 = all of it)."""
+    threads: int | None = 1
+    """Torch threads for the optimisation (small tensors: one thread is as fast and immune to
+    contention; None: torch's default)."""
     dtype: str = "float32"
+    """Torch dtype of the optimisation, by name ("float32", "float64")."""
+
+    def __post_init__(self) -> None:
+        self.validate()
 
     def validate(self) -> "ForceOptConfig":
-        if self.mode not in MODES:
-            raise ValueError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
-        if self.pairs not in PAIRS:
-            raise ValueError(f"pairs must be one of {', '.join(PAIRS)}, got {self.pairs!r}")
+        """Check every field (ValueError with one line naming it); returns self."""
+        _one_of("mode", self.mode, MODES)
+        _one_of("pairs", self.pairs, PAIRS)
         if self.iterations < 0 or self.refresh_every < 1 or self.max_neighbours < 1:
             raise ValueError("iterations >= 0, refresh_every >= 1, max_neighbours >= 1 required")
         if not 0.0 <= self.stream_carry <= 1.0:
             raise ValueError("stream_carry must be within [0, 1]")
-        if self.prior not in PRIORS:
-            raise ValueError(f"prior must be one of {', '.join(PRIORS)}, got {self.prior!r}")
+        _one_of("prior", self.prior, PRIORS)
         sig = (self.prior_sigma_trans_m, self.prior_sigma_global_rad, *self.prior_sigma_finger_rad)
         if len(self.prior_sigma_finger_rad) != 3 or min(sig) <= 0 or self.prior_step <= 0:
             raise ValueError("prior sigmas (3 finger components) and prior_step must be > 0")
-        if self.limits not in ("paper", "model"):
+        if self.limits not in LIMITS:
             raise ValueError(f"limits must be 'paper' or 'model', got {self.limits!r}")
         if not 0 < self.l_min_m < self.l_hat_m or self.radius_m <= 0:
             raise ValueError("need 0 < l_min < l_hat and radius > 0")
+        dt = getattr(torch, str(self.dtype), None)
+        if not isinstance(dt, torch.dtype) or not dt.is_floating_point:
+            raise ValueError(f"dtype must name a torch floating dtype, got {self.dtype!r}")
         return self
 
     def to_dict(self) -> dict:
+        """Every field as plain values (JSON-ready; the tuple stays a tuple)."""
         return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ForceOptConfig":
+        """The config ``to_dict`` (or its JSON round trip) describes; unknown keys are an
+        error (a typo must not silently fall back to a default)."""
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown force-optimisation setting(s): {', '.join(unknown)}")
+        kw = dict(d)
+        if "prior_sigma_finger_rad" in kw:
+            kw["prior_sigma_finger_rad"] = tuple(kw["prior_sigma_finger_rad"])
+        return cls(**kw)
+
+
+def _one_of(name: str, value, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {value!r}")
 
 
 @dataclass
@@ -162,16 +245,25 @@ class PoseForward(Protocol):
 class RefineResult:
     """Refined poses and per-frame diagnostics of one optimisation."""
 
-    pose: np.ndarray                  # (B, 48) axis-angle
-    trans: np.ndarray                 # (B, 3) metres
-    diagnostics: dict[str, np.ndarray]  # per-frame arrays (B,): energies, pairs, iterations
+    pose: np.ndarray
+    """(B, 48) refined axis-angle pose (MANO order)."""
+    trans: np.ndarray
+    """(B, 3) refined translation, metres."""
+    diagnostics: dict[str, np.ndarray]
+    """Per-frame arrays (B,): the energies E, B, L_r, L_o, total; pairs, inside_points,
+    iterations."""
     config: dict
+    """``ForceOptConfig.to_dict()`` of the run."""
     seconds: float
+    """Wall time of the whole refinement."""
     frames: int
-    history: list[float] = field(default_factory=list)  # total loss per iteration
+    """B."""
+    history: list[float] = field(default_factory=list)
+    """Total loss per iteration (iterations + 1 values)."""
 
     @property
     def ms_per_frame(self) -> float:
+        """Wall time per frame, milliseconds."""
         return 1000.0 * self.seconds / max(self.frames, 1)
 
 
@@ -304,39 +396,36 @@ class ObjectBatch:
 
 # ---- forces -----------------------------------------------------------------------------------
 def region_forces(forces: np.ndarray, layout=None) -> np.ndarray:
-    """(B, 24, 48) calibrated tactile arrays -> (B, 22) mean force M_j of each region."""
-    from drivers.glove_layout import default_layout
-
+    """(B, ROWS, COLS) calibrated tactile arrays -> (B, N_REGIONS) mean force M_j of each
+    region (calibration units)."""
     lay = layout or default_layout()
-    return lay.region_means(np.asarray(forces, dtype=np.float64).reshape(-1, 24, 48))
+    return lay.region_means(np.asarray(forces, dtype=np.float64).reshape(-1, ROWS, COLS))
 
 
 def taxel_forces(forces: np.ndarray, layout=None) -> np.ndarray:
-    """(B, 24, 48) -> (B, 456) per-taxel forces in layout order."""
-    from drivers.glove_layout import default_layout
-
+    """(B, ROWS, COLS) -> (B, T) per-taxel forces in layout order (T = the layout's taxel
+    count, 456 for the ViTaM glove)."""
     lay = layout or default_layout()
-    return lay.gather(np.asarray(forces, dtype=np.float64).reshape(-1, 24, 48))
+    return lay.gather(np.asarray(forces, dtype=np.float64).reshape(-1, ROWS, COLS))
 
 
 def contact_weights(forces: np.ndarray, has_force: np.ndarray, layout=None,
                     power: float = 1.0) -> np.ndarray:
-    """(B, 24, 48) forces, (B, 22) bool -> (B, 22, 456) taxel weights of the region keypoints.
+    """(B, ROWS, COLS) forces, (B, N_REGIONS) bool -> (B, N_REGIONS, T) taxel weights of the
+    region keypoints.
 
     A region with force gets its taxels weighted by their force (the centroid of where it
     touches: at the true pose that point lies on the object surface, while the mean of all
     the region's taxels lies off it when only part of the patch touches); any other region
     keeps the plain mean of its taxels. Rows sum to 1.
     """
-    from drivers.glove_layout import N_REGIONS, default_layout
-
     lay = layout or default_layout()
     reg = np.asarray(lay.region, dtype=np.int64)
     tf = np.clip(taxel_forces(forces, lay), 0.0, None) ** power         # (B, T)
     B, T = tf.shape
     member = np.zeros((N_REGIONS, T))
     member[reg, np.arange(T)] = 1.0
-    w = tf[:, None, :] * member[None]                                   # (B, 22, T)
+    w = tf[:, None, :] * member[None]                                   # (B, N_REGIONS, T)
     tot = w.sum(-1, keepdims=True)
     use = np.asarray(has_force, bool)[..., None] & (tot > 0)
     uni = member / np.maximum(member.sum(1, keepdims=True), 1)
@@ -381,18 +470,20 @@ def refine(hand: PoseForward, pose0, trans0, objects: ObjectBatch, forces=None,
 
     pose0 (B, 48) axis-angle and trans0 (B, 3) metres: the initial (network) prediction that
     L_o anchors to; init_pose / init_trans: optional warm start (defaults to pose0 / trans0);
-    objects: ObjectBatch of the B frames; forces: (B, 24, 48) calibrated tactile arrays (needed
-    in tactile mode), or None.
+    objects: ObjectBatch of the B frames; forces: (B, ROWS, COLS) calibrated tactile arrays
+    (needed in tactile mode), or None. ``callback(iteration, total_loss)`` after every loss.
     """
     cfg = (config or ForceOptConfig()).validate()
     t_start = time.perf_counter()
-    dtype = getattr(torch, cfg.dtype)
     old_threads = torch.get_num_threads()
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     try:
-        return _refine(hand, cfg, dtype, pose0, trans0, objects, forces, init_pose, init_trans,
-                       layout, callback, t_start)
+        problem = _problem(hand, cfg, pose0, trans0, objects, forces, layout)
+        var = _variables(problem, init_pose, init_trans)
+        iters = cfg.iterations if (cfg.mode != "off" and var.params) else 0
+        history = _optimise(problem, var, iters, callback)
+        return _result(problem, var, iters, history, pose0, trans0, t_start)
     finally:
         if cfg.threads:
             torch.set_num_threads(old_threads)
@@ -408,110 +499,203 @@ def _as_tensor(x, dtype, shape_tail, name):
     return t
 
 
-def _refine(hand, cfg, dtype, pose0, trans0, objects, forces, init_pose, init_trans, layout,
-            callback, t_start) -> RefineResult:
+@dataclass
+class _Problem:
+    """What stays fixed during one refinement: the prediction, the objects, the forces and the
+    optimisation variables' metric (``prior_parameterisation``)."""
+
+    hand: PoseForward
+    cfg: ForceOptConfig
+    dtype: torch.dtype
+    p0: torch.Tensor
+    """(B, 48) predicted pose, axis-angle: L_o's anchor."""
+    t0: torch.Tensor
+    """(B, 3) predicted translation, metres."""
+    objects: ObjectBatch
+    flat: torch.Tensor
+    """``objects.flat`` as a tensor (every frame's object vertices + the padding row), m."""
+    point_force: torch.Tensor | None
+    """(B, P) force of each hand point (tactile mode), else None."""
+    basis: tuple | None
+    """Contact-keypoint basis (``hand.region_basis``), else None (plain region keypoints)."""
+    A: torch.Tensor
+    """(16, 3, 3) pose_j = p0_j + A_j x_p,j."""
+    t_unit: float
+    """trans = t0 + t_unit x_t (metres per optimisation unit)."""
+    c_lo: float
+    """L_o = ||c x_p||^2 + ||c x_t||^2."""
+    twist: torch.Tensor
+    """(15, 3) the hand's rest bone directions (L_r's twist axes)."""
+
+    @property
+    def frames(self) -> int:
+        return self.p0.shape[0]
+
+    @property
+    def use_vertices(self) -> bool:
+        return self.cfg.pairs == "vertices"
+
+
+@dataclass
+class _Variables:
+    """The optimisation variables (whitened pose and translation changes) and what moves."""
+
+    x_pose: torch.Tensor
+    """(B, 48) pose change in optimisation units (frozen entries stay 0)."""
+    x_tr: torch.Tensor
+    """(B, 3) translation change in optimisation units."""
+    move: torch.Tensor
+    """(48,) 1 for pose entries that move, 0 for frozen ones."""
+    params: list[torch.Tensor]
+    """What Adam updates (empty: nothing moves)."""
+    all_move: bool
+    """Every pose entry moves (``moving`` skips the multiply: fewer autograd nodes)."""
+
+    def moving(self) -> torch.Tensor:
+        return self.x_pose if self.all_move else self.x_pose * self.move
+
+
+def _problem(hand, cfg: ForceOptConfig, pose0, trans0, objects: ObjectBatch, forces,
+             layout) -> _Problem:
+    """Check the inputs and build everything that stays fixed during the refinement."""
+    dtype = getattr(torch, cfg.dtype)
     p0 = _as_tensor(pose0, dtype, (48,), "pose")
     t0 = _as_tensor(trans0, dtype, (3,), "trans")
     B = p0.shape[0]
     if t0.shape[0] != B or objects.frames != B:
         raise ValueError(f"{B} poses, {t0.shape[0]} translations, {objects.frames} object frames")
+    point_force, basis = _point_forces(hand, cfg, forces, B, layout, dtype)
+    A, t_unit, c_lo = prior_parameterisation(cfg, hand, dtype)
+    return _Problem(hand, cfg, dtype, p0, t0, objects, torch.as_tensor(objects.flat, dtype=dtype),
+                    point_force, basis, A, t_unit, c_lo,
+                    torch.as_tensor(hand.twist_axes, dtype=dtype))
+
+
+def _point_forces(hand, cfg: ForceOptConfig, forces, B: int, layout, dtype
+                  ) -> tuple[torch.Tensor | None, tuple | None]:
+    """Force per hand point (B, P): region means for keypoints, nearest taxel for vertices;
+    and the contact-keypoint basis. (None, None) outside tactile mode."""
+    if cfg.mode != "tactile":
+        return None, None
+    if forces is None:
+        raise ValueError("tactile mode needs the tactile arrays (use mode 'fixed' without a glove)")
     use_vertices = cfg.pairs == "vertices"
-
-    # force per hand point (B, P): region means for keypoints, nearest taxel for vertices
-    point_force = None
+    f = np.asarray(forces, dtype=np.float64).reshape(-1, ROWS, COLS)
+    if len(f) != B:
+        raise ValueError(f"{len(f)} tactile arrays for {B} frames")
+    if use_vertices:
+        if getattr(hand, "vertex_taxel", None) is None:
+            raise ValueError("pairs='vertices' needs a hand model with vertex_taxel")
+        per = taxel_forces(f, layout)[:, np.asarray(hand.vertex_taxel)]
+    else:
+        per = region_forces(f, layout)
+    per = np.where(per > cfg.force_threshold, per * cfg.force_scale, 0.0)
     basis = None
-    if cfg.mode == "tactile":
-        if forces is None:
-            raise ValueError("tactile mode needs the tactile arrays (use mode 'fixed' without a glove)")
-        f = np.asarray(forces, dtype=np.float64).reshape(-1, 24, 48)
-        if len(f) != B:
-            raise ValueError(f"{len(f)} tactile arrays for {B} frames")
-        if use_vertices:
-            if getattr(hand, "vertex_taxel", None) is None:
-                raise ValueError("pairs='vertices' needs a hand model with vertex_taxel")
-            per = taxel_forces(f, layout)[:, np.asarray(hand.vertex_taxel)]
-        else:
-            per = region_forces(f, layout)
-        per = np.where(per > cfg.force_threshold, per * cfg.force_scale, 0.0)
-        point_force = torch.as_tensor(per, dtype=dtype)
-        if cfg.contact_keypoints and not use_vertices and hasattr(hand, "region_basis"):
-            basis = hand.region_basis(contact_weights(f, per > 0, layout, cfg.contact_power))
+    if cfg.contact_keypoints and not use_vertices and hasattr(hand, "region_basis"):
+        basis = hand.region_basis(contact_weights(f, per > 0, layout, cfg.contact_power))
+    return torch.as_tensor(per, dtype=dtype), basis
 
-    # optimisation variables: pose_j = p0_j + A_j x_p,j, trans = t0 + t_unit x_t,
-    # L_o = ||c x_p||^2 + ||c x_t||^2 (prior_parameterisation)
-    A_blk, t_unit, c_lo = prior_parameterisation(cfg, hand, dtype)
-    x_pose = torch.zeros_like(p0)
+
+def _variables(pb: _Problem, init_pose, init_trans) -> _Variables:
+    """The optimisation variables at the warm start (zero: the prediction itself)."""
+    cfg, B, dtype = pb.cfg, pb.frames, pb.dtype
+    x_pose = torch.zeros_like(pb.p0)
     if init_pose is not None:
-        dp = (_as_tensor(init_pose, dtype, (48,), "init_pose") - p0).reshape(B, 16, 3)
-        x_pose = torch.linalg.solve(A_blk[None], dp[..., None])[..., 0].reshape(B, 48)
-    x_tr = ((_as_tensor(init_trans, dtype, (3,), "init_trans") - t0) / t_unit
-            if init_trans is not None else torch.zeros_like(t0))
+        dp = (_as_tensor(init_pose, dtype, (48,), "init_pose") - pb.p0).reshape(B, 16, 3)
+        x_pose = torch.linalg.solve(pb.A[None], dp[..., None])[..., 0].reshape(B, 48)
+    x_tr = ((_as_tensor(init_trans, dtype, (3,), "init_trans") - pb.t0) / pb.t_unit
+            if init_trans is not None else torch.zeros_like(pb.t0))
     move = torch.zeros(48, dtype=dtype)
     if cfg.optimise_global_rot:
         move[:3] = 1
     if cfg.optimise_fingers:
         move[3:] = 1
     x_pose = (x_pose * move).requires_grad_(True)   # frozen entries stay at the prediction
-
-    def moving():   # (the multiply is skipped when everything moves: fewer autograd nodes)
-        return x_pose if cfg.optimise_global_rot and cfg.optimise_fingers else x_pose * move
     x_tr.requires_grad_(True)
     params = []
     if cfg.optimise_global_rot or cfg.optimise_fingers:
         params.append(x_pose)
     if cfg.optimise_trans:
         params.append(x_tr)
-    twist = torch.as_tensor(hand.twist_axes, dtype=dtype)
+    return _Variables(x_pose, x_tr, move, params,
+                      cfg.optimise_global_rot and cfg.optimise_fingers)
 
-    def current():
-        # elementwise, not a batched matmul, whose summation order can depend on the batch
-        # size: batch and frame-by-frame results must agree
-        x = moving().reshape(B, 16, 1, 3)
-        return p0 + (A_blk[None] * x).sum(-1).reshape(B, 48), t0 + x_tr * t_unit
 
-    def points(pose, tr):
-        kw = {} if basis is None else {"basis": basis}
-        out = hand(pose, tr, use_vertices, **kw)
-        return out.vertices if use_vertices else out.keypoints
+def _current(pb: _Problem, var: _Variables) -> tuple[torch.Tensor, torch.Tensor]:
+    """The pose (B, 48) and translation (B, 3) m the variables stand for."""
+    # elementwise, not a batched matmul, whose summation order can depend on the batch
+    # size: batch and frame-by-frame results must agree
+    x = var.moving().reshape(pb.frames, 16, 1, 3)
+    return (pb.p0 + (pb.A[None] * x).sum(-1).reshape(pb.frames, 48),
+            pb.t0 + var.x_tr * pb.t_unit)
 
+
+def _hand_points(pb: _Problem, pose: torch.Tensor, tr: torch.Tensor) -> torch.Tensor:
+    """The posed hand points that pair with the object: (B, P, 3) metres."""
+    kw = {} if pb.basis is None else {"basis": pb.basis}
+    out = pb.hand(pose, tr, pb.use_vertices, **kw)
+    return out.vertices if pb.use_vertices else out.keypoints
+
+
+def _objective(pb: _Problem, var: _Variables, pose: torch.Tensor, tr: torch.Tensor,
+               pts: torch.Tensor, pairs: dict) -> torch.Tensor:
+    """The scalar loss of the whole batch: per-frame terms (+ the optional temporal term)."""
+    lo = _prior(var.moving(), var.x_tr, pb.c_lo)
+    total = _loss_terms(pts, pose, lo, pairs, pb.twist, pb.cfg, pb.hand)["total"].sum()
+    if pb.cfg.temporal_weight > 0 and pb.frames > 1:
+        th = torch.cat([pose, (tr - pb.t0) / pb.cfg.trans_unit_m], 1)
+        total = total + pb.cfg.temporal_weight * ((th[1:] - th[:-1]) ** 2).sum()
+    return total
+
+
+def _adam_step(opt: torch.optim.Optimizer, total: torch.Tensor) -> None:
+    opt.zero_grad(set_to_none=True)
+    total.backward()
+    opt.step()
+
+
+def _optimise(pb: _Problem, var: _Variables, iters: int,
+              callback: Callable[[int, float], None] | None) -> list[float]:
+    """``iters`` Adam steps, the pairs refreshed every ``refresh_every``; returns the total loss
+    before each step and after the last (iters + 1 values)."""
     history: list[float] = []
-    iters = cfg.iterations if (cfg.mode != "off" and params) else 0
-    opt = torch.optim.Adam(params, lr=cfg.lr) if iters else None
-    flat = torch.as_tensor(objects.flat, dtype=dtype)
-    state = None
+    opt = torch.optim.Adam(var.params, lr=pb.cfg.lr) if iters else None
+    pairs = None
     for it in range(iters + 1):
-        pose, tr = current()
-        pts = points(pose, tr)
-        if it % cfg.refresh_every == 0 or state is None:
-            state = _pairs(objects, pts.detach().cpu().numpy(), cfg, flat, point_force, dtype)
-        lo = _prior(moving(), x_tr, c_lo)
-        terms = _loss_terms(pts, pose, lo, state, twist, cfg, hand)
-        total = terms["total"].sum()
-        if cfg.temporal_weight > 0 and B > 1:
-            th = torch.cat([pose, (tr - t0) / cfg.trans_unit_m], 1)
-            total = total + cfg.temporal_weight * ((th[1:] - th[:-1]) ** 2).sum()
+        pose, tr = _current(pb, var)
+        pts = _hand_points(pb, pose, tr)
+        if it % pb.cfg.refresh_every == 0 or pairs is None:
+            pairs = _pairs(pb.objects, pts.detach().cpu().numpy(), pb.cfg, pb.flat,
+                           pb.point_force, pb.dtype)
+        total = _objective(pb, var, pose, tr, pts, pairs)
         history.append(float(total.detach()))
         if callback:
             callback(it, history[-1])
         if it == iters:
             break
-        opt.zero_grad(set_to_none=True)
-        total.backward()
-        opt.step()
+        _adam_step(opt, total)
+    return history
+
+
+def _result(pb: _Problem, var: _Variables, iters: int, history: list[float], pose0, trans0,
+            t_start: float) -> RefineResult:
+    """The refined pose and per-frame diagnostics, with fresh pairs at the final pose."""
+    B, cfg = pb.frames, pb.cfg
     with torch.no_grad():
-        pose, tr = current()
-        pts = points(pose, tr).cpu().numpy()
-        state = _pairs(objects, pts, cfg, flat, point_force, dtype)
-        terms = _loss_terms(torch.as_tensor(pts, dtype=dtype), pose,
-                            _prior(moving(), x_tr, c_lo), state, twist, cfg, hand)
+        pose, tr = _current(pb, var)
+        pts = _hand_points(pb, pose, tr).cpu().numpy()
+        pairs = _pairs(pb.objects, pts, cfg, pb.flat, pb.point_force, pb.dtype)
+        terms = _loss_terms(torch.as_tensor(pts, dtype=pb.dtype), pose,
+                            _prior(var.moving(), var.x_tr, pb.c_lo), pairs, pb.twist, cfg,
+                            pb.hand)
     pose_out = pose.cpu().numpy().astype(np.float64)
     tr_out = tr.cpu().numpy().astype(np.float64)
     if iters == 0:  # nothing moved: hand back the prediction bit for bit
         pose_out = np.asarray(pose0, dtype=np.float64).reshape(B, 48).copy()
         tr_out = np.asarray(trans0, dtype=np.float64).reshape(B, 3).copy()
     diag = {k: v.detach().cpu().numpy().astype(np.float64) for k, v in terms.items()}
-    diag["pairs"] = state["n_pairs"]
-    diag["inside_points"] = state["inside"].sum(1).cpu().numpy()
+    diag["pairs"] = pairs["n_pairs"]
+    diag["inside_points"] = pairs["inside"].sum(1).cpu().numpy()
     diag["iterations"] = np.full(B, iters)
     return RefineResult(pose_out, tr_out, diag, cfg.to_dict(), time.perf_counter() - t_start, B,
                         history)
@@ -598,8 +782,6 @@ class StreamingRefiner:
 
     def step(self, pose0, trans0, object_vertices, object_faces=None, force=None) -> RefineResult:
         """Refine one frame: pose0 (48,), trans0 (3,) metres, object (V, 3) metres [+ faces]."""
-        from dataclasses import replace
-
         p0 = np.asarray(pose0, dtype=np.float64).reshape(1, 48)
         t0 = np.asarray(trans0, dtype=np.float64).reshape(1, 3)
         c = self.config.stream_carry
@@ -614,7 +796,7 @@ class StreamingRefiner:
                 self._acc = (key, normal_accumulator(np.asarray(object_vertices), f))
             acc = self._acc[1]
         res = refine(self.hand, p0, t0, ObjectBatch([object_vertices], object_faces, acc),
-                     None if force is None else np.asarray(force).reshape(1, 24, 48), cfg,
+                     None if force is None else np.asarray(force).reshape(1, ROWS, COLS), cfg,
                      init_pose=init_p, init_trans=init_t, layout=self.layout)
         self._corr = (res.pose - p0, res.trans - t0)
         return res

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from drivers.errors import SessionFormatError  # noqa: F401  (re-exported from drivers.errors)
+from drivers.fileio import HDF5_MAGIC, SNIFF_BYTES, known_format  # noqa: F401  (F.HDF5_MAGIC)
 
 FORMAT_NAME = "vitam-session"
 FORMAT_MAJOR = 1
@@ -53,6 +54,11 @@ EVENT_KINDS = ("start", "stop", "gap", "drop", "lost", "reconnect", "marker", "e
                "disk_full", "error", "note", "repaired", "imported")
 
 HOT = "hot"                      # ground truth of an imported HOT sequence (see hot_io.py)
+HOT_FILES = ("pointcloud", "points")
+"""The HOT per-frame files whose extra arrays live under ``/hot/<file>/<key>/``
+(docs/hot-format.md): each key group holds ``data`` (blocks concatenated on axis 0),
+``block_end`` (B,) end row of each block and ``frame_block`` (T,) block of each frame (-1:
+absent); attribute ``scalar`` marks 0-d arrays."""
 
 # ---- root attributes ------------------------------------------------------------------------
 A_FORMAT = "format"
@@ -75,18 +81,6 @@ G_CALIB = "calibration"          # attribute of /glove: GloveCalibration JSON sn
 C_INTRINSICS = "intrinsics"      # attribute of /camera: Intrinsics JSON (depth sessions)
 C_KIND = "kind"                  # attribute of /camera: "depth" | "points"
 
-HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
-_FOREIGN = (
-    (b"\x89PNG", "a PNG image"),
-    (b"\xff\xd8\xff", "a JPEG image"),
-    (b"PK\x03\x04", "a zip archive (.npz?)"),
-    (b"\x93NUMPY", "a NumPy .npy array"),
-    (b"\x1f\x8b", "a gzip archive"),
-    (b"%PDF", "a PDF document"),
-    (b"\x7fELF", "an executable"),
-)
-
-
 def software_version() -> str:
     try:
         from importlib.metadata import version
@@ -105,15 +99,15 @@ def sniff(path: str | Path) -> None:
         raise SessionFormatError(f"{p} is a directory, not a session file")
     try:
         with open(p, "rb") as f:
-            head = f.read(8)
+            head = f.read(max(SNIFF_BYTES, len(HDF5_MAGIC)))
     except OSError as e:
         raise SessionFormatError(f"cannot read {p}: {e.strerror or e}") from None
     if not head:
         raise SessionFormatError(f"{p} is empty (not a session file)")
-    if head != HDF5_MAGIC:
-        for magic, what in _FOREIGN:
-            if head.startswith(magic):
-                raise SessionFormatError(f"{p} is {what}, not a session file")
+    if not head.startswith(HDF5_MAGIC):
+        what = known_format(head)
+        if what:
+            raise SessionFormatError(f"{p} is {what}, not a session file")
         raise SessionFormatError(f"{p} is not an HDF5 session file")
 
 
@@ -164,6 +158,22 @@ def load_json_attr(attrs, key: str, default=None):
         return json.loads(str(v))
     except json.JSONDecodeError:
         return default
+
+
+def hot_key_value(group, frame: int) -> np.ndarray | None:
+    """The array of one HOT key group (``/hot/<file>/<key>``, see ``HOT_FILES``) for ``frame``;
+    None when the frame has none. Units and frame as in the HOT data (normalised units for
+    positions, docs/hot-format.md)."""
+    fb = group["frame_block"]
+    if frame >= fb.shape[0]:
+        return None
+    b = int(fb[frame])
+    if b < 0:
+        return None
+    ends = group["block_end"]
+    start = int(ends[b - 1]) if b > 0 else 0
+    a = group["data"][start:int(ends[b])]
+    return a.reshape(()) if bool(group.attrs.get("scalar", False)) else a
 
 
 def partial_path(final: str | Path) -> Path:

@@ -8,20 +8,18 @@ time the reader walks past, and a request restarts from the nearest checkpoint a
 The result is identical to ``calib.drift.drift_corrected_force`` over the whole recording.
 
 Times given to the tracker: seconds since the session's first glove frame (host clock).
-calib.drift is imported lazily (it imports only drivers/, and calib imports sessions only
-inside functions: no import cycle).
 """
 from __future__ import annotations
 
 import numpy as np
+
+from calib.drift import DriftTracker
 
 
 class DriftedForce:
     """Drift-corrected force of one session's glove stream, for one DriftConfig."""
 
     def __init__(self, stream, config, every: int = 256) -> None:
-        from calib.drift import DriftTracker
-
         self._g = stream
         self.config = config
         self._every = max(1, int(every))

@@ -25,10 +25,15 @@ from typing import Callable
 
 import numpy as np
 
+from drivers.glove_convert import default_calibration
+from drivers.glove_spec import COLS, ROWS
+from drivers.hot import HotFormatError, HotSequence, find_sequences, write_frame
+from drivers.pointcloud import depth_to_points
+
 from . import format as F
+from .reader import Session
 from .writer import SessionWriter, WriterConfig
 
-FILES = ("pointcloud", "points")
 
 
 class _KeyStore:
@@ -65,8 +70,6 @@ class _KeyStore:
         a = np.asarray(value)
         a = a.reshape(1) if a.ndim == 0 else a
         if a.shape[1:] != self.tail or a.dtype != self.dtype:
-            from drivers.hot import HotFormatError
-
             raise HotFormatError(f"frame {frame}: array {self.data.name} changes shape/dtype "
                                  f"({a.dtype}{a.shape} vs {self.dtype}(*, {self.tail}))")
         if self.prev is not None and self.prev.shape == a.shape and np.array_equal(self.prev, a):
@@ -98,9 +101,6 @@ def _split_of(seq_path: Path, name: str) -> str:
 def import_hot(seq_dir: str | Path, out: str | Path, fps: float = 30.0, calibration=None,
                progress: Callable[[int], None] | None = None) -> Path:
     """Import one HOT sequence (a DepthNNN directory) into a new session file ``out``."""
-    from drivers.glove_convert import default_calibration
-    from drivers.hot import HotFormatError, HotSequence
-
     if fps <= 0:
         raise ValueError("fps must be > 0")
     seq = HotSequence(seq_dir)
@@ -133,10 +133,10 @@ def import_hot(seq_dir: str | Path, out: str | Path, fps: float = 30.0, calibrat
         hot = w.f.create_group(F.HOT)
         for k, v in info.items():
             hot.attrs[k] = v if not isinstance(v, float) else float(v)
-        stores: dict[str, dict[str, _KeyStore]] = {name: {} for name in FILES}
-        groups = {name: hot.create_group(name) for name in FILES}
+        stores: dict[str, dict[str, _KeyStore]] = {name: {} for name in F.HOT_FILES}
+        groups = {name: hot.create_group(name) for name in F.HOT_FILES}
         frame_numbers, has_points = [], []
-        key_order = {name: [] for name in FILES}
+        key_order = {name: [] for name in F.HOT_FILES}
         dt = int(round(1e9 / fps))
         for i, fr in enumerate(seq.frames):
             pc = first if i == 0 else fr.pointcloud()
@@ -148,8 +148,9 @@ def import_hot(seq_dir: str | Path, out: str | Path, fps: float = 30.0, calibrat
             if force is None:
                 raise HotFormatError(f"{fr.path}: pointcloud.npz has no force")
             force = np.asarray(force, dtype=np.float64)
-            if force.shape != (24, 48):
-                raise HotFormatError(f"{fr.path}: force has shape {force.shape}, not (24, 48)")
+            if force.shape != (ROWS, COLS):
+                raise HotFormatError(f"{fr.path}: force has shape {force.shape}, not "
+                                     f"({ROWS}, {COLS})")
             t = i * dt
             w.append_glove(calib.raw_from_force(force)[None], [t], [i], force=force[None])
             w.append_points([pc["points"]], [t], [t], [fr.index])
@@ -169,7 +170,7 @@ def import_hot(seq_dir: str | Path, out: str | Path, fps: float = 30.0, calibrat
             if progress:
                 progress(1)
         n = len(seq)
-        for name in FILES:
+        for name in F.HOT_FILES:
             for st in stores[name].values():
                 if st.frame_block.shape[0] < n:
                     k = st.frame_block.shape[0]
@@ -183,7 +184,7 @@ def import_hot(seq_dir: str | Path, out: str | Path, fps: float = 30.0, calibrat
             c = np.asarray(ply, np.float64).mean(0)
             s = 2.0 * np.max(np.linalg.norm(np.asarray(ply, np.float64) - c, axis=1))
             hot.attrs["norm_centre_m"] = c
-            hot.attrs["norm_scale_m"] = s    # p_n = (p_m - c) / s (docs/hot-format)
+            hot.attrs["norm_scale_m"] = s    # p_n = (p_m - c) / s (docs/hot-format.md)
         w.add_events([(0, "imported", f"HOT sequence {seq.name}: {n} frames")])
         w.close(final={"frames": {"glove": n, "camera": n}, "dropped": {"glove": 0, "camera": 0},
                        "clean": True, "duration_s": (n - 1) / fps}, final_name=out)
@@ -203,33 +204,11 @@ def _close_quiet(w) -> None:
         pass
 
 
-def _key_value(g, frame: int):
-    """Array of key group ``g`` for ``frame`` (None when absent)."""
-    b = int(g["frame_block"][frame])
-    if b < 0:
-        return None
-    ends = g["block_end"]
-    start = int(ends[b - 1]) if b > 0 else 0
-    a = g["data"][start:int(ends[b])]
-    return a.reshape(()) if bool(g.attrs.get("scalar", False)) else a
-
-
-def ground_truth(session, frame: int) -> dict[str, np.ndarray]:
+def ground_truth(session: Session, frame: int) -> dict[str, np.ndarray]:
     """Imported HOT arrays of one frame of an open session, by key (``points_obj``, ``faces``,
-    ``pc_hand``, ``mano``, ...; n.u. as in HOT); empty when the session holds none."""
-    f = session.f
-    if F.HOT not in f:
-        return {}
-    out = {}
-    for name in FILES:
-        if name not in f[F.HOT]:
-            continue
-        for key, g in f[F.HOT][name].items():
-            if frame < g["frame_block"].shape[0]:
-                v = _key_value(g, frame)
-                if v is not None:
-                    out.setdefault(key, v)
-    return out
+    ``pc_hand``, ``mano``, ...; n.u. as in HOT); empty when the session holds none.
+    (``Session.ground_truth``; meshes: ``Session.ground_truth_meshes``.)"""
+    return session.ground_truth(frame)
 
 
 def export_hot(session_path: str | Path, root: str | Path, max_skew_ms: float = 50.0,
@@ -241,10 +220,6 @@ def export_hot(session_path: str | Path, root: str | Path, max_skew_ms: float = 
     ``points`` (point clouds as stored, or depth back-projected to camera-frame metres) and the
     glove ``force``; they have no ground truth.
     """
-    from drivers.hot import write_frame
-
-    from .reader import Session
-
     root = Path(root)
     with Session(session_path) as s:
         if s.camera is None or s.glove is None:
@@ -261,10 +236,10 @@ def export_hot(session_path: str | Path, root: str | Path, max_skew_ms: float = 
             n = len(s.camera)
             for i in range(n):
                 pc = {"points": s.camera.points(i), "force": s.glove.force(i)}
-                extra = {name: {} for name in FILES}
-                for name in FILES:
+                extra = {name: {} for name in F.HOT_FILES}
+                for name in F.HOT_FILES:
                     for k in order.get(name, list(hot[name].keys())):
-                        v = _key_value(hot[name][k], i)
+                        v = F.hot_key_value(hot[name][k], i)
                         if v is not None:
                             extra[name][k] = v
                 pc.update(extra["pointcloud"])
@@ -289,15 +264,6 @@ def export_hot(session_path: str | Path, root: str | Path, max_skew_ms: float = 
                 progress(1)
         _add_to_split(seq_dir.parent.parent.parent, "test", f"{obj}-Sequence001-Depth001")
         return seq_dir
-
-
-def depth_to_points(depth_mm: np.ndarray, K) -> np.ndarray:
-    """(H, W) uint16 mm -> (N, 3) float32 camera-frame metres of the valid pixels."""
-    v, u = np.nonzero(depth_mm)
-    z = depth_mm[v, u].astype(np.float32) / 1000.0
-    x = (u - K.cx) / K.fx * z
-    y = (v - K.cy) / K.fy * z
-    return np.stack([x, y, z], 1).astype(np.float32)
 
 
 def _check_empty(d: Path) -> None:
@@ -332,8 +298,6 @@ def export_open3d(session_path: str | Path, out_dir: str | Path,
     """
     import cv2
 
-    from .reader import Session
-
     out = Path(out_dir)
     with Session(session_path) as s:
         if s.camera is None or s.camera.kind != "depth" or not len(s.camera):
@@ -365,15 +329,15 @@ def export_open3d(session_path: str | Path, out_dir: str | Path,
 
 
 def find_all(root: str | Path) -> list[Path]:
-    from drivers.hot import find_sequences
-
+    """Every HOT sequence (DepthNNN directory) under ``root``."""
     return find_sequences(root)
 
 
 def default_name(seq_dir: str | Path) -> str:
+    """``<object>-<SequenceNNN>-<DepthNNN>``: the session file name for an imported sequence."""
     p = Path(seq_dir).resolve()
     return f"{p.parent.parent.name}-{p.parent.name}-{p.name}"
 
 
-__all__ = ["import_hot", "export_hot", "export_open3d", "depth_to_points", "find_all",
+__all__ = ["import_hot", "export_hot", "export_open3d", "ground_truth", "find_all",
            "default_name"]

@@ -28,9 +28,16 @@ from typing import Iterator
 
 import numpy as np
 
+from calib.drift import DriftConfig
+from drivers.camera import DepthFrame, Intrinsics, PointFrame
 from drivers.errors import first_line
+from drivers.glove import GloveFrame
+from drivers.glove_convert import GloveCalibration, default_calibration
+from drivers.pointcloud import depth_to_points
 
 from . import format as F
+from .extrinsics import read_extrinsics, to_world
+from .glove_drift import DriftedForce
 
 
 @dataclass(frozen=True)
@@ -122,8 +129,6 @@ class GloveStream:
     def calibration(self):
         """The GloveCalibration stored in the file (the built-in default when absent)."""
         if self._calib is None:
-            from drivers.glove_convert import GloveCalibration, default_calibration
-
             txt = self._f[F.GLOVE].attrs.get(F.G_CALIB)
             if isinstance(txt, bytes):
                 txt = txt.decode()
@@ -136,8 +141,6 @@ class GloveStream:
         when drift tracking is off for this session (the default)."""
         if not self.calibration.drift:
             return None       # the common case: no calib import
-        from calib.drift import DriftConfig
-
         return DriftConfig.from_calibration(self.calibration)
 
     def force(self, index=slice(None), drift=None) -> np.ndarray:
@@ -176,8 +179,6 @@ class GloveStream:
             return None
         if drift is None:
             return None if self.has_force else self.drift
-        from calib.drift import DriftConfig
-
         if drift is True:
             return self.drift or DriftConfig()
         if isinstance(drift, DriftConfig):
@@ -186,16 +187,12 @@ class GloveStream:
 
     def _drifted(self, cfg):
         """The checkpointed drift-corrected force for ``cfg`` (one cached per settings)."""
-        from .glove_drift import DriftedForce
-
-        key = tuple(sorted(cfg.as_dict().items()))
+        key = tuple(sorted(cfg.to_dict().items()))
         if self._drift_cache is None or self._drift_cache[0] != key:
             self._drift_cache = (key, DriftedForce(self, cfg))
         return self._drift_cache[1]
 
     def frame(self, i: int):
-        from drivers.glove import GloveFrame
-
         i = _check_index(i, len(self), "glove")
         return GloveFrame(self.raw(i), int(self._f[F.G_T][i]), int(self._f[F.G_SEQ][i]))
 
@@ -208,7 +205,6 @@ class GloveStream:
             raws = self.raw(slice(start, min(n, start + 256)))
             ts = self._f[F.G_T][start:start + len(raws)]
             sq = self._f[F.G_SEQ][start:start + len(raws)]
-            from drivers.glove import GloveFrame
             for r, t, s in zip(raws, ts, sq):
                 yield GloveFrame(r, int(t), int(s))
 
@@ -234,8 +230,6 @@ class CameraStream:
 
     @property
     def intrinsics(self):
-        from drivers.camera import Intrinsics
-
         d = F.load_json_attr(self._f[F.CAMERA].attrs, F.C_INTRINSICS)
         return Intrinsics(**d) if d else None
 
@@ -285,8 +279,6 @@ class CameraStream:
         back-projected through the stored intrinsics (pixels without depth dropped), or the
         stored cloud. A HOT-normalised cloud is refused (it is not in camera metres)."""
         if self.kind == "depth":
-            from drivers.pointcloud import depth_to_points
-
             intr = self.intrinsics
             if intr is None:
                 raise F.SessionFormatError(f"{self._s.path}: depth stream without intrinsics")
@@ -302,8 +294,6 @@ class CameraStream:
         p_world = T_world_camera @ [p_camera, 1] with the session's stored extrinsics, or
         ``extrinsics`` (a calib.files.Extrinsics or a 4x4 T_world_camera) when given.
         SessionFormatError when the session stores none and none is given."""
-        from .extrinsics import to_world
-
         ext = extrinsics if extrinsics is not None else self._s.extrinsics
         if ext is None:
             raise F.SessionFormatError(
@@ -312,8 +302,6 @@ class CameraStream:
         return to_world(self.points_camera(i), ext)
 
     def frame(self, i: int):
-        from drivers.camera import DepthFrame, PointFrame
-
         i = _check_index(i, len(self), "camera")
         th, td, sq = (int(self._f[k][i]) for k in (F.C_T, F.C_TDEV, F.C_SEQ))
         if self.kind == "depth":
@@ -428,8 +416,6 @@ class Session:
         """The stored camera -> world calibration (calib.files.Extrinsics: ``T_world_camera``
         (4, 4), p_world = T @ [p_camera, 1], metres, plus method, residual, source, created), or
         None (format 1.0 files, or none stored). Where it came from: ``extrinsics_source``."""
-        from .extrinsics import read_extrinsics
-
         if self._ext_cache is None:     # fixed while open (set_extrinsics refuses open files)
             self._ext_cache = (read_extrinsics(self.f.attrs, self.path),)
         return self._ext_cache[0]
@@ -444,6 +430,47 @@ class Session:
         arr = self.f[F.EVENTS][:]
         return [Event(int(e["t_ns"]), e["kind"].decode("utf-8", "replace"),
                       e["detail"].decode("utf-8", "replace")) for e in arr]
+
+    # ---- ground truth (imported HOT sequences, docs/hot-format.md) -------------------------------
+    @property
+    def has_ground_truth(self) -> bool:
+        """Whether the session holds an imported HOT sequence's extra arrays (``/hot``)."""
+        return F.HOT in self.f
+
+    def ground_truth(self, frame: int, keys=None) -> dict[str, np.ndarray]:
+        """Imported HOT arrays of camera frame ``frame`` by key (``points_obj``, ``faces``,
+        ``pc_hand``, ``mano``, ...; units and frame as in HOT: positions in normalised units),
+        only ``keys`` when given; empty when the session holds none. A key present in both
+        files comes from ``pointcloud.npz``."""
+        if F.HOT not in self.f:
+            return {}
+        hot = self.f[F.HOT]
+        want = None if keys is None else set(keys)
+        out: dict[str, np.ndarray] = {}
+        for name in F.HOT_FILES:
+            if name not in hot:
+                continue
+            for key, g in hot[name].items():
+                if key in out or (want is not None and key not in want):
+                    continue
+                v = F.hot_key_value(g, frame)
+                if v is not None:
+                    out[key] = v
+        return out
+
+    def ground_truth_meshes(self, frame: int) -> dict[str, tuple[np.ndarray, np.ndarray | None]]:
+        """The ground-truth meshes of camera frame ``frame`` that the session holds:
+        ``"object"``: (vertices (V, 3), faces (F, 3)) from ``points_obj`` + ``faces``;
+        ``"hand"``: (vertices (Vh, 3), None) from ``pc_hand`` (HOT stores no hand faces: they
+        are the hand model's, which the caller supplies). Normalised units in the HOT frame,
+        the frame of the imported point clouds (``points_frame == "hot_normalised"``)."""
+        gt = self.ground_truth(frame, ("points_obj", "faces", "pc_hand"))
+        out: dict[str, tuple[np.ndarray, np.ndarray | None]] = {}
+        if "points_obj" in gt and "faces" in gt:
+            out["object"] = (gt["points_obj"], gt["faces"])
+        if "pc_hand" in gt:
+            out["hand"] = (gt["pc_hand"], None)
+        return out
 
     # ---- synchronisation -------------------------------------------------------------------------
     def mapped_glove_times(self, offset_ns: int | None = None, drift_ppm: float | None = None) -> np.ndarray:

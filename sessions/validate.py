@@ -23,9 +23,11 @@ from pathlib import Path
 import numpy as np
 
 from drivers.errors import first_line
+from drivers.fileio import HDF5_MAGIC
 
 from . import format as F
 from .reader import Session, stream_counts
+from .writer import utc_iso
 
 LIVE_WINDOW_S = 3.0
 
@@ -42,7 +44,7 @@ class Report:
     live: bool = False
     repairable: bool = False
 
-    def as_dict(self) -> dict:
+    def to_dict(self) -> dict:
         return asdict(self)
 
 
@@ -342,7 +344,7 @@ def superblock_info(path: Path) -> dict | None:
         size = os.path.getsize(path)
     except OSError:
         return None
-    if len(d) < 48 or d[:8] != F.HDF5_MAGIC or d[8] not in (2, 3) or d[9] != 8:
+    if len(d) < 48 or d[:8] != HDF5_MAGIC or d[8] not in (2, 3) or d[9] != 8:
         return None
     if _lookup3(d[:44]) != int.from_bytes(d[44:48], "little"):
         return None
@@ -425,6 +427,4 @@ def _validate_failed_write(p: Path, rep: Report, sb: dict) -> Report:
 
 
 def _utc() -> str:
-    from .writer import utc_iso
-
     return utc_iso()

@@ -38,3 +38,17 @@ def virtual_glove():
         yield g
     finally:
         g.stop()
+
+
+@pytest.fixture
+def window(qtbot, tmp_path):
+    """The app's main window (no OpenGL), shown offscreen, sessions in ``tmp_path``."""
+    from capture.gui.app import make_app
+    from capture.gui.main_window import MainWindow
+
+    make_app()
+    w = MainWindow(sessions_dir=tmp_path, use_gl=False)
+    qtbot.addWidget(w)
+    w.show()
+    yield w
+    w.close()

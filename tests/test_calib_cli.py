@@ -164,7 +164,7 @@ def test_extrinsics_from_image_and_bad_inputs(tmp_path, capsys):
     import cv2
 
     from calib.extrinsics import BoardSpec, pose_error
-    from test_calib_extrinsics_sync import render_board
+    from helpers.boards import render_board
 
     spec = "charuco:5x7:0.04:0.03:DICT_5X5_100"
     img, T_true = render_board(BoardSpec.parse(spec), (0.3, -0.25, 0.2), np.array([-0.06, -0.1, 0.6]))
@@ -221,7 +221,7 @@ def test_extrinsics_table_plane_from_camera_and_points(tmp_path):
 # ---- sync --------------------------------------------------------------------------------------------
 def test_sync_session_recovers_offset_and_writes_it(tmp_path):
     from calib.files import TimeOffset
-    from calib.time_sync import sync_session
+    from sessions.calibrate import SyncJob, run_time_sync
     from sessions import Session
 
     path = write_tap_session(tmp_path / "S.h5", offset_s=0.18)
@@ -234,7 +234,7 @@ def test_sync_session_recovers_offset_and_writes_it(tmp_path):
     with Session(path) as s:               # no --write: the session keeps its offset
         assert s.time_offset_ns == 0
         assert doc.t_ref_ns == int(s.glove.t_host_ns[0])
-    res = sync_session(path, write=True)
+    res = run_time_sync(SyncJob(path, write=True)).result
     assert abs(res.offset_s - 0.18) < 0.025 and res.n_events == 4
     with Session(path) as s:
         assert s.time_offset_ns == res.offset_ns and s.drift_ppm == 0.0

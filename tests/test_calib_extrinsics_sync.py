@@ -15,24 +15,9 @@ from calib.time_sync import (SyncError, estimate_offset, estimate_sync, force_ac
                              hand_height_above_table, proximity_signal)
 
 import cv2  # noqa: E402
+from helpers.boards import K, render_board  # noqa: E402
 
-K = np.array([[900.0, 0, 640], [0, 900.0, 400], [0, 0, 1]])
 SPEC = BoardSpec("charuco", 5, 7, 0.04, 0.03, "DICT_5X5_100")
-
-
-def render_board(spec, rvec, tvec, ppm=4000.0, size=(1280, 800)):
-    """Image of a flat board with pose (rvec, tvec) (board -> camera) seen through K: the
-    board's image, slightly blurred (optics; also keeps the warp from aliasing), warped by the
-    plane-induced homography H = K [r1 r2 t] S, S mapping board pixels to board metres (pixel
-    centres)."""
-    board = cv2.GaussianBlur(spec.render(ppm), (0, 0), 0.8)
-    R, _ = cv2.Rodrigues(np.asarray(rvec, float))
-    S = np.array([[1 / ppm, 0, 0.5 / ppm], [0, 1 / ppm, 0.5 / ppm], [0, 0, 1]])
-    H = K @ np.column_stack([R[:, 0], R[:, 1], tvec]) @ S
-    img = cv2.warpPerspective(board, H, size, flags=cv2.INTER_LINEAR, borderValue=128)
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, tvec
-    return img, _FLIP @ np.linalg.inv(T)
 
 
 @pytest.mark.parametrize("rvec,tvec", [

@@ -211,3 +211,42 @@ def test_glove_dump_does_not_import_torch_or_qt(capture_file):
                           text=True, cwd=REPO, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert "HEAVY []" in proc.stdout
+
+
+def test_verbose_shows_device_lifecycle_lines_on_stderr():
+    quiet = run_capture("glove-monitor", "emulated", "--seconds", "1.2", timeout=30)
+    assert quiet.returncode == 0, quiet.stderr
+    assert "INFO" not in quiet.stderr                 # default WARNING: output unchanged
+    proc = run_capture("-v", "glove-monitor", "emulated", "--seconds", "1.2", timeout=30)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stderr.splitlines()
+    assert any(l.startswith("capture: INFO drivers.glove: glove(emulated /dev/")
+               and l.endswith(": open") for l in lines), proc.stderr
+    assert any(": closed (frames " in l for l in lines), proc.stderr
+    assert proc.stdout.count("Hz") == quiet.stdout.count("Hz")   # stdout untouched
+    debug = run_capture("--log-level", "debug", "camera-preview", "--camera", "synthetic:20",
+                        "--seconds", "1.1", "--points", "0", timeout=30)
+    assert debug.returncode == 0, debug.stderr
+    assert "capture: INFO drivers.replay: synthetic(20 fps): open" in debug.stderr
+
+
+def test_bad_log_level_is_a_usage_error():
+    proc = run_capture("--log-level", "chatty", "devices")
+    assert proc.returncode == 2 and "--log-level" in proc.stderr
+
+
+def test_a_lost_glove_is_a_warning_line_and_an_error_line(tmp_path):
+    """Default level: a device loss shows one WARNING record and the command's error."""
+    code = (
+        "import sys, threading, time;"
+        "from drivers.virtual_glove import VirtualGlove;"
+        "from capture.cli import main;"
+        "vg = VirtualGlove(rate_hz=40.0); path = vg.start();"
+        "threading.Timer(1.0, vg.stop).start();"
+        "sys.exit(main(['glove-monitor', path, '--seconds', '5']))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          cwd=REPO, timeout=60)
+    assert_one_line_error(proc)
+    first, last = proc.stderr.strip().splitlines()
+    assert first.startswith("capture: WARNING drivers.glove: glove(/dev/") and ": lost: " in first
+    assert last.startswith("capture glove-monitor: error:") and "lost" in last

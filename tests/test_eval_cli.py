@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+from helpers import REPO, run_capture
 
 
 class _Result:
@@ -40,13 +40,8 @@ def _capture(capsys):
 
 
 def test_subprocess_entry_point_reports_one_line(tmp_path):
-    # the installed console script (``python -m capture.cli`` would run cli.py as __main__,
-    # whose CommandError is a different class from the one commands import)
-    exe = Path(sys.executable).with_name("capture")
-    if not exe.exists():
-        pytest.skip(f"console script {exe} not installed")
-    r = subprocess.run([str(exe), "eval", "refine", "--data", str(tmp_path / "nope")], cwd=REPO,
-                       capture_output=True, text=True, timeout=60)
+    # the real entry point in a child process (``python -m capture``, as the console script)
+    r = run_capture("eval", "refine", "--data", tmp_path / "nope")
     assert r.returncode == 1
     assert "no such directory" in r.stderr and len(r.stderr.strip().splitlines()) == 1
 

@@ -1,6 +1,6 @@
 """The batched force-aware optimiser on a toy hand against a dense box (real KD-tree, real Adam).
 
-The toy hand (tests/_force_opt_toys.py) is a differentiable stand-in for the hand model: 22
+The toy hand (tests/helpers/force_opt_toys.py) is a differentiable stand-in for the hand model: 22
 keypoints on a plane, one of them a fingertip on a joint. The box's top face is z = 0.
 """
 from __future__ import annotations
@@ -188,3 +188,41 @@ def test_bad_config_and_inputs_are_rejected(box):
     with pytest.raises(ValueError, match="frames|poses"):
         refine(ToyHand(), np.zeros((2, 48)), np.zeros((2, 3)), ObjectBatch([v], f), None,
                ForceOptConfig(mode="fixed"))
+
+
+def test_config_is_validated_on_construction_and_round_trips():
+    import dataclasses
+    import json
+
+    # invalid settings fail where they are made, not at the first refine
+    for bad in ({"mode": "magic"}, {"limits": "loose"}, {"dtype": "int8"}, {"dtype": "nope"},
+                {"iterations": -1}):
+        with pytest.raises(ValueError):
+            ForceOptConfig(**bad)
+    # a config changed in place is caught by validate() (refine calls it)
+    cfg = ForceOptConfig()
+    cfg.pairs = "faces"
+    with pytest.raises(ValueError, match="pairs"):
+        cfg.validate()
+    # to_dict / from_dict, also through JSON (the tuple comes back as a list)
+    cfg = ForceOptConfig(mode="fixed", prior="paper", prior_sigma_finger_rad=(0.1, 0.2, 0.3),
+                         threads=None, dtype="float64")
+    assert ForceOptConfig.from_dict(cfg.to_dict()) == cfg
+    assert ForceOptConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    assert set(cfg.to_dict()) == {f.name for f in dataclasses.fields(ForceOptConfig)}
+    with pytest.raises(ValueError, match="iteratons"):
+        ForceOptConfig.from_dict({"iteratons": 3})
+
+
+def test_result_config_restores_the_run(box):
+    """RefineResult.config is the run's to_dict(): refining again from it repeats the run."""
+    v, f, _ = box
+    hand = ToyHand()
+    pose = _finger_pose(0.2)
+    cfg = ForceOptConfig(iterations=12, refresh_every=3)
+    a = refine(hand, pose, [[0, 0, 0.004]], ObjectBatch([v], f), region_force(TIP, 0.01), cfg)
+    b = refine(hand, pose, [[0, 0, 0.004]], ObjectBatch([v], f), region_force(TIP, 0.01),
+               ForceOptConfig.from_dict(a.config))
+    assert len(a.history) == 13 and a.history == b.history
+    np.testing.assert_array_equal(a.pose, b.pose)
+    assert not np.array_equal(a.pose, pose)          # it did move

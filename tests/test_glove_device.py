@@ -1,6 +1,7 @@
 """The glove device over real serial paths: pty (virtual glove), socket://, loop://."""
 from __future__ import annotations
 
+import logging
 import socket
 import threading
 import time
@@ -9,7 +10,8 @@ import numpy as np
 import pytest
 
 from drivers.device import DeviceError, DeviceLost, DeviceNotFound, DeviceState
-from drivers.glove import GloveDevice, open_glove
+from drivers.glove import EmulatedGlove, GloveDevice
+from drivers.sources import open_glove
 from drivers.glove_codec import encode_frames
 from drivers.glove_patterns import read_stamp
 from drivers.virtual_glove import VirtualGlove, VirtualGloveConfig, effective_rate
@@ -216,3 +218,70 @@ def test_discover_lists_ports_as_dicts():
     assert isinstance(ports, list)
     for p in ports:
         assert {"device", "description", "vid", "pid"} <= set(p)
+
+
+def _records(caplog, logger="drivers.glove"):
+    return [(r.levelno, r.getMessage()) for r in caplog.records if r.name == logger]
+
+
+def test_lifecycle_is_logged_open_unplug_reconnect_close(caplog):
+    """A virtual glove over a pty: opened, unplugged (the pty closed under the reader),
+    reconnected (a new pty), closed; each step is one log record of drivers.glove, beside the
+    events the recorder copies into the session."""
+    dev = EmulatedGlove(emulator_config=VirtualGloveConfig(rate_hz=100, baudrate=0),
+                        reconnect=True, reconnect_interval_s=0.05)
+    with caplog.at_level(logging.INFO, logger="drivers.glove"):
+        dev.start()
+        try:
+            assert dev.read(timeout=3.0) is not None
+            first_path = dev.emulator.path
+            dev.emulator.stop()                      # the "cable" is pulled
+            deadline = time.monotonic() + 10
+            while dev.counters.reconnects < 1 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert dev.counters.reconnects == 1
+            dev.read_available()
+            assert dev.read(timeout=3.0) is not None     # streaming again
+        finally:
+            dev.close()
+    recs = _records(caplog)
+    text = [m for _, m in recs]
+    assert any(m.startswith("glove(emulated") and m.endswith(": open") for m in text), text
+    lost = [(lvl, m) for lvl, m in recs if ": lost: " in m]
+    assert lost and lost[0][0] == logging.WARNING and "reconnecting" in lost[0][1]
+    assert first_path in lost[0][1]
+    rec = [(lvl, m) for lvl, m in recs if ": reconnect: " in m]
+    assert len(rec) == 1 and rec[0][0] == logging.INFO
+    assert any(": closed (" in m and "reconnects 1" in m for m in text), text
+    assert all("\n" not in m for m in text)
+    # the event log the recorder copies is still kept
+    kinds = [k for _, k, _ in dev.events]
+    assert "lost" in kinds and "reconnect" in kinds
+
+
+def test_a_lost_glove_without_reconnect_logs_a_warning(caplog):
+    vg = VirtualGlove(rate_hz=40.0)
+    vg.start()
+    dev = GloveDevice(vg.path)
+    with caplog.at_level(logging.INFO, logger="drivers.glove"):
+        dev.start()
+        assert dev.read(timeout=3.0) is not None
+        vg.stop()
+        with pytest.raises(DeviceLost):
+            while True:
+                dev.read(timeout=3.0)
+        dev.close()
+    warn = [m for lvl, m in _records(caplog) if lvl == logging.WARNING]
+    assert any(m.startswith(f"glove({vg.path}): lost: ") for m in warn), warn
+
+
+def test_queue_drops_are_logged_once_per_interval(caplog):
+    with caplog.at_level(logging.WARNING, logger="drivers.glove"):
+        with VirtualGlove(rate_hz=200.0, baudrate=0) as vg:
+            dev = GloveDevice(vg.path, queue_size=8).start()
+            time.sleep(0.6)            # nobody consumes: the bounded queue overflows
+            dev.close()
+    drops = [m for lvl, m in _records(caplog) if ": drop: " in m]
+    assert dev.counters.dropped > 0 and 1 <= len(drops) <= 3, drops
+    # the lines add up to the counter (the last one is written at close)
+    assert sum(int(m.split(": drop: ")[1].split()[0]) for m in drops) == dev.counters.dropped

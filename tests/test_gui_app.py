@@ -17,19 +17,6 @@ from PySide6 import QtCore, QtWidgets  # noqa: E402
 pytestmark = pytest.mark.gui
 
 
-@pytest.fixture
-def window(qtbot, tmp_path):
-    from capture.gui.app import make_app
-    from capture.gui.main_window import MainWindow
-
-    make_app()
-    w = MainWindow(sessions_dir=tmp_path, use_gl=False)
-    qtbot.addWidget(w)
-    w.show()
-    yield w
-    w.close()
-
-
 def _connect_virtual_glove(qtbot, w):
     w.devices.set_glove_spec("emulated")
     qtbot.mouseClick(w.devices.glove_button, QtCore.Qt.MouseButton.LeftButton)
@@ -100,7 +87,7 @@ def _write_session(path, n_glove=50, n_cam=12):
     ct = t0 + 5_000_000 + np.arange(n_cam, dtype=np.int64) * 100_000_000  # 10 fps
     raw = (100 + 10 * np.arange(n_glove))[:, None, None] * np.ones((1, 24, 48))
     depth = (400 + 20 * np.arange(n_cam))[:, None, None] * np.ones((1, 40, 64))
-    w = SessionWriter(path, camera_kind="depth", depth_shape=(40, 64), intrinsics=intr.as_dict())
+    w = SessionWriter(path, camera_kind="depth", depth_shape=(40, 64), intrinsics=intr.to_dict())
     w.append_glove(raw.astype(np.uint16), gt, np.arange(n_glove))
     w.append_depth(depth.astype(np.uint16), ct, ct, np.arange(n_cam))
     w.close()
@@ -233,40 +220,3 @@ def test_loaded_calibration_mask_is_drawn(qtbot, window, tmp_path):
     assert tuple(img[live[0], live[1]]) not in (MASKED_RGBA, NO_TAXEL_RGBA)
     assert len(w.tactile.masked_cells.data) == 1             # the red cross on the heatmap
     assert len(w.tactile.hand.masked_scatter.data) == 1      # ... and on the hand
-
-
-def test_playback_draws_meshes_a_session_holds(qtbot, tmp_path):
-    """Reconstruction results stored with the session (per-frame vertices + faces) come with
-    the playback frames; the 3-D view gets them (drawn when OpenGL is available)."""
-    import h5py
-
-    from capture.gui.session_browser import PlaybackSource
-    from sessions.reader import Session
-
-    path = tmp_path / "recon.h5"
-    gt, ct = _write_session(path)
-    n_cam = len(ct)
-    verts = np.random.default_rng(0).normal(size=(n_cam, 30, 3)).astype(np.float32)
-    faces = np.array([[0, 1, 2], [2, 3, 4]], np.int32)
-    with h5py.File(path, "r+") as f:
-        g = f.create_group("recon")
-        g["hand_vertices"] = verts
-        g["hand_faces"] = faces
-    src = PlaybackSource(Session(path))
-    try:
-        src.seek((ct[5] - min(gt[0], ct[0])) / 1e9)
-        vf = src.snapshot()
-        assert vf.extra["camera_index"] == 5
-        v, fc = vf.meshes["hand"]
-        assert np.array_equal(v, verts[5]) and np.array_equal(fc, faces)
-        assert "object" not in vf.meshes
-    finally:
-        src.close()
-    # a session without results has none
-    plain = tmp_path / "plain.h5"
-    _write_session(plain)
-    src = PlaybackSource(Session(plain))
-    try:
-        assert src.snapshot().meshes is None
-    finally:
-        src.close()

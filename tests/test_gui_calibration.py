@@ -14,7 +14,6 @@ pytestmark = pytest.mark.gui
 
 
 from helpers import tap_session as _tap  # noqa: E402
-from test_gui_app import window  # noqa: E402,F401  (the same main-window fixture)
 
 
 def write_tap_session(path, offset_s, T=8.0, taps=3, seed=0):
@@ -70,3 +69,37 @@ def test_replay_camera_feeds_the_cloud_view(qtbot, window, tmp_path):
     assert w.cloud.n_points > 1000
     qtbot.mouseClick(w.devices.camera_button, QtCore.Qt.MouseButton.LeftButton)   # disconnect
     qtbot.waitUntil(lambda: w.hub.camera is None, timeout=5000)
+
+
+def test_live_tare_keeps_the_base_and_enables_drift(qtbot, window, tmp_path):
+    """The connected glove, the calibration in use as the base, the drift option: the same job
+    the CLI builds (calib.tare_job.TareJob)."""
+    from drivers.glove_convert import default_calibration
+
+    w = window
+    base = default_calibration()
+    base.meta = {"lab": "bench 2"}
+    p = tmp_path / "base.json"
+    base.save(p)
+    assert w.calib_tab.load_calibration(str(p))
+    w.devices.set_glove_spec("emulated")
+    qtbot.mouseClick(w.devices.glove_button, QtCore.Qt.MouseButton.LeftButton)
+    qtbot.waitUntil(lambda: w.hub.glove is not None and w.hub.glove.latest() is not None,
+                    timeout=10000)
+    w.calib_tab.tare_seconds.setValue(0.5)
+    w.calib_tab.tare_drift.setChecked(True)
+    assert w.calib_tab.start_tare() is not None
+    qtbot.waitUntil(lambda: w.calib_tab.tare_result is not None or bool(w.messages), timeout=10000)
+    assert not w.messages, w.messages and w.messages[-1].text()
+    cal = w.calibration
+    assert cal.drift["enabled"] is True and cal.meta["lab"] == "bench 2"
+    assert cal.source == "capture calibrate tare --glove emulated"
+    assert 10 <= cal.meta["tare"]["frames"] <= 30          # 0.5 s of a 40 Hz glove
+
+
+def test_tare_from_a_missing_recording_is_a_message(qtbot, window, tmp_path):
+    w = window
+    w.calib_tab.tare_recording.setText(str(tmp_path / "nothing.h5"))
+    assert w.calib_tab.start_tare() is None
+    assert "no such file" in w.messages[-1].text()
+    assert w.calib_tab.tare_button.isEnabled()

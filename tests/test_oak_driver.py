@@ -11,7 +11,7 @@ import pytest
 
 from drivers.camera import DepthFrame
 from drivers.device import DeviceLost, DeviceNotFound, DeviceState
-from drivers.oak import OakCamera, OakConfig, parse_camera_spec
+from drivers.oak import OakCamera, OakConfig
 from drivers.pointcloud import prepare_points
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -262,10 +262,17 @@ def test_config_validation(kw, msg):
 
 
 def test_camera_spec_parsing():
-    assert parse_camera_spec("oak") is None
-    assert parse_camera_spec("oak:ABC") == "ABC"
-    with pytest.raises(ValueError):
-        parse_camera_spec("oak:")
+    """``oak`` / ``oak:ID`` are parsed by the source table (drivers.sources), nowhere else."""
+    from drivers.sources import SOURCES
+
+    assert SOURCES.config("oak", "camera").device_id is None
+    assert SOURCES.config("oak:ABC", "camera").device_id == "ABC"
+    assert SOURCES.config("oak:", "camera").device_id is None       # the first device, as 'oak'
+    cam = SOURCES.open("oak:ABC", "camera", fps=15, reconnect=False)
+    assert isinstance(cam, OakCamera) and cam.config == OakConfig(device_id="ABC", fps=15,
+                                                                  reconnect=False)
+    with pytest.raises(ValueError, match="resolution"):
+        SOURCES.open("oak", "camera", width=1000, height=500)
 
 
 @pytest.mark.hardware

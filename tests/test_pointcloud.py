@@ -221,7 +221,7 @@ def test_config_validation(kw, msg):
 
 def test_config_round_trip():
     c = PointCloudConfig(n_points=2048, crop_box=((-1, -1, 0), (1, 1, 2)))
-    assert PointCloudConfig.from_dict(c.as_dict()) == c
+    assert PointCloudConfig.from_dict(c.to_dict()) == c
 
 
 @settings(max_examples=40, deadline=None)

@@ -8,9 +8,10 @@ from drivers.camera import DepthFrame, PointFrame
 from drivers.device import DeviceNotFound, DeviceState, EndOfStream
 from drivers.glove_convert import default_calibration
 from drivers.hot import HotSequence
-from drivers.replay import ReplayCamera, ReplayGlove, SyntheticCamera
-from drivers.sources import open_camera
-from test_sessions_hot import make_hot_sequence
+from drivers.replay import SyntheticCamera
+from sessions.replay import ReplayCamera, ReplayGlove
+from sessions.sources import open_camera
+from helpers.hot_data import make_hot_sequence
 
 
 def _drain(dev, timeout=10.0):

@@ -2,12 +2,11 @@
 lost device is retried and recorded again after it comes back."""
 from __future__ import annotations
 
-import time
 
 import numpy as np
 
 from drivers.device import DeviceLost, DeviceNotFound
-from drivers.glove import open_glove
+from drivers.sources import open_glove
 from drivers.glove_patterns import read_stamp
 from drivers.replay import SyntheticCamera
 from drivers.virtual_glove import VirtualGloveConfig
@@ -102,7 +101,7 @@ def test_record_oak_driver_unplugged_and_replugged(tmp_path):
     import threading
 
     from drivers.oak import OakCamera, OakConfig
-    from helpers.oak_fake import FakeHardware, World, make_fake_dai
+    from helpers.oak_fake import FakeHardware, World, make_fake_dai, unplug_cycle
 
     hw = FakeHardware()
     cam = OakCamera(config=OakConfig(reconnect=True, reconnect_interval_s=0.05),
@@ -111,25 +110,7 @@ def test_record_oak_driver_unplugged_and_replugged(tmp_path):
     stop = threading.Event()
     emitted = []
 
-    def hardware():      # 30 fps while plugged in; unplugged from 1.0 s to 1.6 s
-        t0 = time.monotonic()
-        unplugged = replugged = False
-        while not stop.is_set():
-            t = time.monotonic() - t0
-            if not unplugged and t > 1.0:
-                hw.unplug()
-                unplugged = True
-            if unplugged and not replugged and t > 1.6:
-                hw.plug()
-                replugged = True
-            if hw.streaming:
-                try:
-                    emitted.extend(hw.emit(1))
-                except RuntimeError:
-                    pass
-            time.sleep(1 / 30)
-
-    th = threading.Thread(target=hardware, daemon=True)
+    th = unplug_cycle(hw, stop, emitted=emitted)   # unplugged from 1.0 s to 1.6 s
     out = tmp_path / "oak.h5"
     rec = Recorder(out, glove, cam, config=RecorderConfig(duration_s=3.0))
     rec.start()

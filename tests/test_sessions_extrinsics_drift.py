@@ -56,7 +56,7 @@ def depth_session(path, n_cam=3, depth=None, with_glove=True, calib=None):
     depth = np.zeros((n_cam, K.height, K.width), np.uint16) if depth is None else depth
     ga = {F.G_CALIB: (calib or default_calibration()).dumps()} if with_glove else {}
     w = SessionWriter(path, glove=with_glove, camera_kind="depth", depth_shape=(K.height, K.width),
-                      intrinsics=K.as_dict(), glove_attrs=ga, config=WriterConfig(swmr=False))
+                      intrinsics=K.to_dict(), glove_attrs=ga, config=WriterConfig(swmr=False))
     t = 10**12 + np.arange(len(depth), dtype=np.int64) * 33_000_000
     w.append_depth(depth, t, t, np.arange(len(depth)))
     if with_glove:
@@ -230,7 +230,7 @@ def test_bad_extrinsics_and_sessions_refused(tmp_path):
     # missing session, interrupted .partial, session without a camera: CLI refusals
     partial = tmp_path / "live.h5.partial"
     w = SessionWriter(partial, camera_kind="depth", depth_shape=(K.height, K.width),
-                      intrinsics=K.as_dict())            # SWMR, never closed: a recording
+                      intrinsics=K.to_dict())            # SWMR, never closed: a recording
     w.flush()
     w.abort()
     glove_only = tmp_path / "g.h5"
@@ -337,7 +337,7 @@ def test_drift_disabled_force_is_unchanged(tmp_path):
     p = tmp_path / "plain.h5"
     raw, t_s = drifting_session(p, cal)
     off = tared_calibration()
-    off.drift = DriftConfig(enabled=False).as_dict()
+    off.drift = DriftConfig(enabled=False).to_dict()
     q = tmp_path / "off.h5"
     drifting_session(q, off)
     for path, c in ((p, cal), (q, off)):

@@ -7,41 +7,9 @@ from pathlib import Path
 import numpy as np
 
 from helpers import assert_one_line_error, run_capture
-from drivers.hot import HotSequence, load_npz_safe, write_frame
+from helpers.hot_data import make_hot_sequence
+from drivers.hot import HotSequence, load_npz_safe
 from sessions import Session
-
-
-def make_hot_sequence(root: Path, n: int = 5, seed: int = 0) -> Path:
-    """A small HOT-style sequence with every kind of key: per-frame arrays, arrays identical in
-    all frames (pc_ply, faces), a key missing in one frame, a frame without points.npz and a
-    None placeholder."""
-    rng = np.random.default_rng(seed)
-    seq = root / "007" / "mug03" / "Sequence002" / "Depth004"
-    ply = rng.normal(size=(500, 3)).astype(np.float32)
-    faces = rng.integers(0, 300, (200, 3)).astype(np.int32)
-    for i in range(n):
-        force = np.zeros((24, 48))
-        force[rng.integers(0, 24, 30), rng.integers(0, 48, 30)] = rng.random(30) * 0.012
-        pc = {"points": rng.normal(size=(int(rng.integers(800, 1200)), 3)), "force": force,
-              "pc_ply": ply}
-        pts = None
-        if i != 2:
-            pts = {"points": rng.uniform(-0.55, 0.55, (1000, 3)).astype(np.float32),
-                   "occupancies": -rng.random(1000).astype(np.float32),
-                   "points_obj": rng.normal(size=(300, 3)).astype(np.float32), "faces": faces,
-                   "pc_hand": rng.normal(size=(778, 3)), "mano": rng.normal(size=(17, 3)),
-                   "contact": rng.normal(size=1000)}
-            pts["wrist_rot"] = pts["mano"][0].copy()
-            if i == 3:
-                del pts["pc_hand"]
-        write_frame(seq / f"Frame{i + 1:03d}", pc, pts)
-    # a None placeholder as in the reference data (pickled object: must stay unread)
-    z = dict(np.load(seq / "Frame001" / "pointcloud.npz"))
-    np.savez(seq / "Frame001" / "pointcloud.npz", **z, normals=np.array(None, dtype=object))
-    (seq.parent.parent.parent / "train.lst").write_text("mug03-Sequence002-Depth004")
-    (seq.parent.parent.parent / "val.lst").write_text("")
-    (seq.parent.parent.parent / "test.lst").write_text("")
-    return seq
 
 
 def assert_same_sequence(a: Path, b: Path) -> None:
@@ -149,13 +117,47 @@ def test_export_open3d(tmp_path):
     assert intr["intrinsic_matrix"][6:8] == [K.cx, K.cy]
     cfg = json.loads((tmp_path / "o3d" / "config.json").read_text())
     assert cfg["depth_scale"] == 1000.0
-    try:
-        import open3d as o3d
-    except Exception:
-        return
+    import open3d as o3d   # a declared dependency: a broken install must fail, not pass
+
     pin = o3d.io.read_pinhole_camera_intrinsic(str(tmp_path / "o3d" / "camera_intrinsic.json"))
     assert pin.width == K.width and abs(pin.intrinsic_matrix[0, 0] - K.fx) < 1e-9
     # a point-cloud session cannot go to Open3D's depth layout
     src = make_hot_sequence(tmp_path / "h", n=1)
     assert run_capture("import-hot", src, "--out", tmp_path / "p.h5").returncode == 0
     assert_one_line_error(run_capture("export", tmp_path / "p.h5", "--open3d", tmp_path / "o2"))
+
+
+def test_live_depth_export_uses_the_drivers_back_projection(tmp_path):
+    """A live depth session exported to HOT: each frame's points are exactly
+    drivers.pointcloud.depth_to_points of the stored depth (the one back-projection that the
+    reader's points_camera, the GUI and the extrinsics use too), in camera-frame metres."""
+    from drivers.camera import Intrinsics
+    from drivers.pointcloud import depth_to_points
+    from sessions.hot_io import export_hot
+    from sessions.writer import SessionWriter
+
+    K = Intrinsics(width=64, height=40, fx=51.3, fy=52.7, cx=31.2, cy=20.6)
+    rng = np.random.default_rng(1)
+    depth = rng.integers(300, 4000, (3, 40, 64)).astype(np.uint16)
+    depth[rng.random(depth.shape) < 0.3] = 0            # pixels without depth are dropped
+    t = 1_000_000_000 + np.arange(3, dtype=np.int64) * 33_000_000
+    w = SessionWriter(tmp_path / "d.h5", camera_kind="depth", depth_shape=(40, 64),
+                      intrinsics=K.to_dict())
+    w.append_glove(np.full((3, 24, 48), 100, np.uint16), t, np.arange(3))
+    w.append_depth(depth, t, t, np.arange(3))
+    w.close()
+    seq = export_hot(tmp_path / "d.h5", tmp_path / "hot")
+    frames = HotSequence(seq).frames
+    assert len(frames) == 3
+    with Session(tmp_path / "d.h5") as s:
+        for i, fr in enumerate(frames):
+            pts = fr.pointcloud()["points"]
+            ref = depth_to_points(depth[i], K)
+            assert pts.dtype == np.float32 and len(pts) == np.count_nonzero(depth[i])
+            assert np.array_equal(pts, ref)
+            assert np.array_equal(pts, s.camera.points_camera(i))
+            # a pixel's z is its depth in metres (float32)
+            v, u = np.nonzero(depth[i])
+            np.testing.assert_allclose(pts[:, 2], depth[i][v, u] / 1000.0, rtol=1e-6)
+            np.testing.assert_allclose(pts[:, 0], (u - K.cx) / K.fx * pts[:, 2], rtol=1e-5,
+                                       atol=1e-7)

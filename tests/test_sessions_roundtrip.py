@@ -22,7 +22,7 @@ def _write_depth_session(path, n_glove=300, n_cam=90, seed=0, glove_dt=25_000_00
     tc = t0 + np.arange(n_cam, dtype=np.int64) * cam_dt
     tdev = rng.integers(0, 2**62, n_cam)
     w = SessionWriter(path, camera_kind="depth", depth_shape=(K.height, K.width),
-                      intrinsics=K.as_dict(), config=WriterConfig(swmr=swmr))
+                      intrinsics=K.to_dict(), config=WriterConfig(swmr=swmr))
     for a in range(0, n_glove, 37):         # uneven batches cross chunk borders
         w.append_glove(raw[a:a + 37], tg[a:a + 37], np.arange(a, min(a + 37, n_glove)))
     for a in range(0, n_cam, 7):
@@ -80,7 +80,7 @@ def test_writer_reader_bit_exact_points(tmp_path):
 
 def test_recorder_round_trip_bit_exact(tmp_path):
     """Frames replayed from a session into the Recorder come out bit-exact."""
-    from drivers.replay import ReplayCamera, ReplayGlove
+    from sessions.replay import ReplayCamera, ReplayGlove
 
     class Tap:
         """Keeps what the device published (the recorder must store exactly that)."""
@@ -125,7 +125,7 @@ def test_recorder_round_trip_bit_exact(tmp_path):
 
 
 def test_live_recording_readable_while_written(tmp_path):
-    from drivers.glove import open_glove
+    from drivers.sources import open_glove
     from drivers.glove_patterns import read_stamp
     from drivers.replay import SyntheticCamera
     from drivers.virtual_glove import VirtualGloveConfig
@@ -249,8 +249,8 @@ def test_recorder_refuses_existing_and_unwritable(tmp_path):
 def test_recorder_points_round_trip(tmp_path):
     """Point clouds (ragged) through the recorder: bit-exact per frame."""
     from drivers.hot import HotSequence
-    from drivers.replay import ReplayCamera
-    from test_sessions_hot import make_hot_sequence
+    from sessions.replay import ReplayCamera
+    from helpers.hot_data import make_hot_sequence
 
     seq_dir = make_hot_sequence(tmp_path / "hot", n=5)
     out = tmp_path / "pts.h5"

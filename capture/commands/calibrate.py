@@ -1,18 +1,20 @@
 """capture calibrate: taxel tare, force curves, camera extrinsics, glove <-> camera time offset.
 
-Wiring only; the maths is in calib/ (docs/calibration-format.md). Every file is written
+Wiring only: each subcommand turns its options into a job config and calls the procedure the
+GUI calls too (calib.tare_job / calib.force_job / calib.extrinsics_job through sessions.calibrate,
+which also reads and writes session files; docs/calibration-format.md). Every file is written
 atomically: a failed calibration leaves no file behind.
 """
 from __future__ import annotations
 
 import argparse
-from drivers.errors import first_line
 
 NAME = "calibrate"
 HELP = "calibrate: taxel tare, force curves, camera extrinsics, glove-camera time offset"
 DESCRIPTION = """Calibrations, each written as a versioned file (docs/calibration-format.md):
 
   capture calibrate tare --glove PORT|emulated [--seconds S] [--out FILE] [--calib BASE] [--drift]
+  capture calibrate tare --from REC.npz|S.h5 [--start S] [--seconds S] [...]
   capture calibrate force --glove PORT|emulated --loads 0.5,1,2,5 [--region NAME[,...]] [--mode block|taxel]
   capture calibrate force --from-files REC.npz [...] [--region NAME]
   capture calibrate extrinsics --camera oak|replay:PATH|synthetic [--board SPEC] [--method auto|board|plane]
@@ -24,6 +26,8 @@ DESCRIPTION = """Calibrations, each written as a versioned file (docs/calibratio
 With --glove emulated a virtual calibration bench stands in for the glove and the operator:
 it applies each requested load itself."""
 
+# calib.extrinsics_job.DEFAULT_BOARD, written out: importing calib here would slow every
+# `capture --help` (tests/test_calib_jobs.py checks that the two agree)
 DEFAULT_BOARD = "charuco:5x7:0.04:0.03:DICT_5X5_100"
 
 
@@ -31,11 +35,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="what", metavar="WHAT")
 
     t = sub.add_parser("tare", help="zero-load baseline and dead/stuck/noisy taxel mask",
-                       description="Record the glove at rest (no contact, hand still) and write a "
-                                   "calibration with its per-taxel baseline and taxel mask.")
-    _glove_args(t)
+                       description="Record the glove at rest (no contact, hand still), or read "
+                                   "rest frames from a recording, and write a calibration with "
+                                   "its per-taxel baseline and taxel mask.")
+    _glove_args(t, required=False)
+    t.add_argument("--from", dest="recording", metavar="FILE",
+                   help="tare from a recording instead of a glove: a frames file (.npz from "
+                        "--save-frames or 'force --save-recording': its rest steps) or a "
+                        "session (.h5: its glove frames from --start for --seconds)")
     t.add_argument("--seconds", type=float, default=3.0, metavar="S",
-                   help="seconds at rest to record (default 3)")
+                   help="seconds at rest to record or to read from a session (default 3)")
+    t.add_argument("--start", type=float, default=0.0, metavar="S",
+                   help="with --from S.h5: where the rest starts, seconds from the session's "
+                        "first glove frame (default 0)")
     t.add_argument("--out", default="calibration.json", metavar="FILE",
                    help="calibration file to write (default calibration.json)")
     t.add_argument("--save-frames", metavar="FILE.npz", help="also keep the rest frames")
@@ -70,7 +82,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     e = sub.add_parser("extrinsics", help="camera -> world (table) transform",
                        description="Camera -> world transform from a ChArUco/checkerboard on the "
                                    "table (colour image) or from a table-plane fit (depth).")
-    e.add_argument("--camera", metavar="SPEC", help="oak[:ID] | replay:PATH | synthetic")
+    from drivers.sources import SOURCES
+
+    e.add_argument("--camera", metavar="SPEC",
+                   help=f"camera source: {SOURCES.help('camera', exclude=('none',))}")
     e.add_argument("--image", metavar="IMG", help="a board image file instead of a camera")
     e.add_argument("--intrinsics", metavar="fx,fy,cx,cy", help="intrinsics for --image (pixels)")
     e.add_argument("--points", metavar="FILE", help="a point cloud (.npy (N,3) m, camera frame) "
@@ -107,45 +122,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _glove_args(p, required: bool = True) -> None:
+    from drivers.sources import SOURCES
+
     p.add_argument("--glove", required=required, metavar="PORT",
-                   help="serial port, pyserial URL or 'emulated' (virtual calibration bench)")
+                   help=f"glove source: {SOURCES.help('glove', exclude=('none',))}; 'emulated' "
+                        f"is the virtual calibration bench here")
     p.add_argument("--baud", type=int, default=921600)
     p.add_argument("--calib", metavar="BASE", help="calibration to start from (default: built-in table)")
 
 
 # ---- helpers -------------------------------------------------------------------------------------
-def _base_calibration(path):
-    from drivers.glove_convert import GloveCalibration, default_calibration
-
-    return GloveCalibration.load(path) if path else default_calibration()
-
-
-def _check_out(path: str) -> None:
-    import os
-
-    from capture.cli import CommandError
-
-    d = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(d):
-        raise CommandError(f"cannot write {path}: directory {d} does not exist")
-    if os.path.isdir(path):
-        raise CommandError(f"cannot write {path}: it is a directory")
-
-
-def _open_glove(port: str, baud: int):
-    from drivers.glove import open_glove
-
-    if port == "emulated":
-        from calib.bench import open_bench_glove
-
-        dev = open_bench_glove()
-    else:
-        dev = open_glove(port, baudrate=baud)
-    dev.start()
-    return dev
-
-
 def _prompt(text: str) -> None:
+    """The operator's answer on stdin: Enter goes on, q (or a closed stdin) aborts."""
     import sys
 
     from capture.cli import CommandError
@@ -157,16 +145,6 @@ def _prompt(text: str) -> None:
         raise CommandError("aborted: no answer on stdin; nothing written")
     if line.strip().lower() in ("q", "quit", "abort"):
         raise CommandError("aborted by the operator; nothing written")
-
-
-def _record(glove, seconds: float):
-    from calib.tare import record_frames
-    from drivers.device import DeviceError
-
-    glove.read_available()     # only frames from now on
-    if glove.error is not None:
-        raise DeviceError(str(glove.error))
-    return record_frames(glove, seconds)
 
 
 def run(args) -> int:
@@ -181,275 +159,84 @@ def run(args) -> int:
 
 # ---- tare ------------------------------------------------------------------------------------------
 def _tare(args) -> int:
-    import time
+    from calib.tare_job import TareJob
+    from sessions.calibrate import run_tare
 
-    import numpy as np
-
-    from calib.tare import compute_tare
-    from capture.cli import CommandError
-
-    if not args.seconds > 0:
-        raise CommandError("--seconds must be > 0")
-    _check_out(args.out)
-    base = _base_calibration(args.calib)
-    glove = _open_glove(args.glove, args.baud)
-    try:
-        time.sleep(0.1)
-        frames = _record(glove, args.seconds)
-    finally:
-        glove.close()
-    res = compute_tare(frames, calib=base)
-    calib = res.apply(base)
-    calib.source = f"capture calibrate tare --glove {args.glove}"
-    if args.drift:
-        from calib.drift import enable_drift
-
-        enable_drift(calib)
-    if args.save_frames:
-        np.savez_compressed(args.save_frames, raw=frames, load=np.array(0.0))
-    calib.save(args.out)
-    print(res.summary())
-    for (r, c), why in sorted(res.reasons.items()):
-        print(f"  masked ({r:2d}, {c:2d}) {why}")
+    job = TareJob(glove=args.glove, recording=args.recording, seconds=args.seconds,
+                  start_s=args.start, baud=args.baud, base=args.calib, drift=args.drift,
+                  out=args.out, save_frames=args.save_frames)
+    outcome = run_tare(job)
+    print("\n".join(outcome.report()))
     print(f"wrote {args.out}")
     return 0
 
 
 # ---- force -----------------------------------------------------------------------------------------
-def _parse_loads(text: str) -> list[float]:
+def _parse_loads(text: str | None) -> tuple[float, ...]:
     from capture.cli import CommandError
 
+    if not text:
+        return ()
     try:
-        loads = [float(x) for x in text.split(",") if x.strip()]
+        loads = tuple(float(x) for x in text.split(",") if x.strip())
     except ValueError:
         raise CommandError(f"bad --loads {text!r}: use numbers separated by commas (0.5,1,2,5)") from None
     if not loads:
         raise CommandError("--loads is empty")
-    if any(not (x > 0) or x != x or x == float("inf") for x in loads):
-        raise CommandError("--loads must all be finite and > 0 (the rest step is added first)")
     return loads
 
 
 def _force(args) -> int:
-    import time
+    from calib.force_job import ForceJob, run_force
 
-    from calib.force_fit import LoadStep, fit_calibration, load_steps_file, save_steps_file
-    from capture.cli import CommandError
-    from drivers.glove_layout import default_layout
-
-    layout = default_layout()
-    regions = [r.strip() for r in args.region.split(",") if r.strip()] if args.region else []
-    bad = [r for r in regions if r not in layout.region_names]
-    if bad:
-        raise CommandError(f"unknown region {bad[0]!r}; regions: {', '.join(layout.region_names)}")
-    if args.from_files and len(regions) > 1:
-        raise CommandError("--from-files takes at most one --region (the files name theirs)")
-    _check_out(args.out)
-    base = _base_calibration(args.calib)
-    if args.from_files:
-        if args.glove or args.loads:
-            raise CommandError("--from-files replaces --glove/--loads; give one or the other")
-        steps = []
-        for path in args.from_files:
-            steps.extend(load_steps_file(path))
-        source = "capture calibrate force --from-files " + " ".join(args.from_files)
-    else:
-        if not args.glove:
-            raise CommandError("give --glove PORT (or --from-files REC.npz)")
-        if not args.loads:
-            raise CommandError("give the loads to apply: --loads 0.5,1,2,5")
-        regions = regions or list(layout.region_names)
-        if not args.seconds > 0 or args.settle < 0:
-            raise CommandError("--seconds must be > 0 and --settle >= 0")
-        loads = _parse_loads(args.loads)
-        glove = _open_glove(args.glove, args.baud)
-        bench = getattr(glove, "emulator", None) if args.glove == "emulated" else None
-        steps = []
-        try:
-            plan = [(None, 0.0, "remove every load from the glove and keep it still")] + \
-                   [(reg, L, f"place {L:g} N on {reg}") for reg in regions for L in loads]
-            for i, (reg, load, text) in enumerate(plan):
-                _prompt(f"[{i + 1}/{len(plan)}] {text}")
-                if bench is not None:
-                    bench.set_load(reg, load)
-                time.sleep(args.settle)
-                frames = _record(glove, args.seconds)
-                steps.append(LoadStep(load, frames, reg or ""))
-                print(f"  recorded {len(frames)} frames at {load:g} N")
-            if bench is not None:
-                bench.set_load(None, 0.0)
-        finally:
-            glove.close()
-        if args.save_recording:
-            save_steps_file(args.save_recording, steps)
-            print(f"kept the recording in {args.save_recording}")
-        source = f"capture calibrate force --glove {args.glove} --loads {args.loads}"
-    res = fit_calibration(steps, base, region=regions[0] if len(regions) == 1 else None,
-                          mode=args.mode, layout=layout, skip_failed=args.skip_failed)
-    res.calibration.source = source
-    if args.drift:
-        from calib.drift import enable_drift
-
-        enable_drift(res.calibration)
+    regions = tuple(r.strip() for r in args.region.split(",") if r.strip()) if args.region else ()
+    job = ForceJob(glove=args.glove, loads=_parse_loads(args.loads), regions=regions,
+                   from_files=tuple(args.from_files or ()), mode=args.mode, seconds=args.seconds,
+                   settle_s=args.settle, baud=args.baud, base=args.calib, out=args.out,
+                   save_recording=args.save_recording, skip_failed=args.skip_failed,
+                   drift=args.drift)
+    res = run_force(job, ask=_prompt, notify=print)
     print(res.report())
-    res.calibration.save(args.out)
     print(f"wrote {args.out}")
     return 0
 
 
 # ---- extrinsics ------------------------------------------------------------------------------------
 def _extrinsics(args) -> int:
-    import os
-
     import numpy as np
 
-    from calib.extrinsics import BoardSpec, board_extrinsics, capture_extrinsics, plane_extrinsics
-    from capture.cli import CommandError
+    from calib.extrinsics_job import ExtrinsicsJob
+    from sessions.calibrate import run_extrinsics
 
-    given = [x for x in (args.camera, args.image, args.points, args.from_file) if x]
-    if len(given) != 1:
-        raise CommandError("give exactly one of --camera SPEC, --image FILE, --points FILE or "
-                           "--from-file FILE")
-    if args.write:
-        _check_session_writable(args.write)   # before a camera is opened or a file written
-    if args.from_file:
-        return _store_extrinsics_file(args)
-    if args.out is None:
-        args.out = "extrinsics.json"
-    _check_out(args.out)
-    board = BoardSpec.parse(args.board) if args.method != "plane" else None
-    if args.image:
-        import cv2
-
-        if not args.intrinsics:
-            raise CommandError("--image needs --intrinsics fx,fy,cx,cy")
-        try:
-            fx, fy, cx, cy = (float(v) for v in args.intrinsics.split(","))
-        except ValueError:
-            raise CommandError(f"bad --intrinsics {args.intrinsics!r}: use fx,fy,cx,cy") from None
-        img = cv2.imread(args.image, cv2.IMREAD_GRAYSCALE)
-        if img is None:
-            raise CommandError(f"cannot read image {args.image} (missing or not an image)")
-        K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
-        ext = board_extrinsics(img, board or BoardSpec.parse(args.board), K, source=args.image)
-    elif args.points:
-        try:
-            pts = np.load(args.points, allow_pickle=False)
-        except (OSError, ValueError) as e:
-            raise CommandError(f"cannot read point cloud {args.points}: {first_line(e)}") from None
-        if hasattr(pts, "files"):
-            pts = pts["points"] if "points" in pts.files else pts[pts.files[0]]
-        pts = np.asarray(pts, dtype=np.float64)
-        if pts.ndim != 2 or pts.shape[1] != 3:
-            raise CommandError(f"{args.points}: expected an (N, 3) array of points, got {pts.shape}")
-        ext = plane_extrinsics(pts, args.plane_threshold, source=args.points)
+    out = args.out if (args.out or args.from_file) else "extrinsics.json"
+    job = ExtrinsicsJob(camera=args.camera, image=args.image, intrinsics=args.intrinsics,
+                        points=args.points, from_file=args.from_file, board=args.board,
+                        method=args.method, frames=args.frames,
+                        plane_threshold_m=args.plane_threshold, out=out, write=args.write)
+    ext = run_extrinsics(job)
+    if job.from_file:
+        print(f"extrinsics by {ext.method} from {job.from_file} (created {ext.created or '-'})")
     else:
-        from drivers.sources import open_camera
-
-        if args.frames < 1:
-            raise CommandError("--frames must be >= 1")
-        # the synthetic camera pre-renders a cycle of images: only as many as we read
-        kw = {"cycle": args.frames} if args.camera.startswith("synthetic") else {}
-        cam = open_camera(args.camera, **kw)
-        if cam is None:
-            raise CommandError("--camera none: nothing to calibrate")
-        ext = capture_extrinsics(cam, method=args.method, board=board, frames=args.frames,
-                                 plane_threshold=args.plane_threshold, source=args.camera)
-    ext.save(args.out)
-    res = ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
-                    for k, v in ext.residual.items())
-    print(f"extrinsics by {ext.method}: {res}")
-    print("T_world_camera =\n" + np.array2string(ext.T_world_camera, precision=4, suppress_small=True))
-    print(f"wrote {args.out}")
-    if args.write:
-        _write_session_extrinsics(args.write, ext, f"capture calibrate extrinsics "
-                                                   f"(--out {os.path.abspath(args.out)})")
-    return 0
-
-
-def _check_session_writable(path: str) -> None:
-    """Refuse early (one line) a session that --write cannot store into; sessions.set_extrinsics
-    checks again when it writes."""
-    from pathlib import Path
-
-    from capture.cli import CommandError
-    from sessions.format import PARTIAL_SUFFIX, SessionFormatError
-    from sessions.reader import Session
-
-    p = Path(path)
-    if p.name.endswith(PARTIAL_SUFFIX):
-        raise CommandError(f"--write {p}: a recording in progress or interrupted (.partial); "
-                           f"wait for it to finish or repair it ('capture validate --repair')")
-    if not p.is_file():
-        raise CommandError(f"--write {p}: no such session file")
-    try:
-        with Session(p) as s:
-            state, cam = s.state, s.camera is not None
-    except SessionFormatError as e:
-        raise CommandError(f"--write: {e}") from None
-    if state == "recording":
-        raise CommandError(f"--write {p}: still being recorded or interrupted; repair it first "
-                           f"('capture validate --repair')")
-    if not cam:
-        raise CommandError(f"--write {p}: the session has no camera stream")
-
-
-def _write_session_extrinsics(path: str, ext, source: str) -> None:
-    from capture.cli import CommandError
-    from sessions.extrinsics import set_extrinsics
-    from sessions.format import SessionFormatError
-
-    try:
-        set_extrinsics(path, ext, source=source)
-    except SessionFormatError as e:
-        raise CommandError(str(e)) from None
-    print(f"stored in {path}")
-
-
-def _store_extrinsics_file(args) -> int:
-    import os
-
-    from calib.files import CalibrationError, Extrinsics
-    from capture.cli import CommandError
-
-    if not args.write:
-        raise CommandError("--from-file stores an existing extrinsics file: give --write S.h5")
-    if args.out:
-        raise CommandError("--from-file writes no extrinsics file: drop --out")
-    try:
-        ext = Extrinsics.load(args.from_file)
-    except CalibrationError as e:
-        raise CommandError(f"--from-file {args.from_file}: {e}") from None
-    print(f"extrinsics by {ext.method} from {args.from_file} (created {ext.created or '-'})")
-    _write_session_extrinsics(args.write, ext, f"capture calibrate extrinsics --from-file "
-                                               f"{os.path.abspath(args.from_file)}")
+        res = ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
+                        for k, v in ext.residual.items())
+        print(f"extrinsics by {ext.method}: {res}")
+        print("T_world_camera =\n" + np.array2string(ext.T_world_camera, precision=4,
+                                                      suppress_small=True))
+        print(f"wrote {job.out}")
+    if job.write:
+        print(f"stored in {job.write}")
     return 0
 
 
 # ---- sync -------------------------------------------------------------------------------------------
 def _sync(args) -> int:
-    from pathlib import Path
+    from sessions.calibrate import SyncJob, run_time_sync
 
-    from calib.files import Extrinsics, TimeOffset
-    from calib.time_sync import sync_session
-    from capture.cli import CommandError
-
-    if not Path(args.session).is_file():
-        raise CommandError(f"{args.session}: no such session file")
+    job = SyncJob(args.session, write=args.write, out=args.out, extrinsics=args.extrinsics,
+                  max_lag_s=args.max_lag, contact_m=args.contact_mm / 1000.0)
+    outcome = run_time_sync(job)
+    print(outcome.report())
     if args.out:
-        _check_out(args.out)
-    if not args.max_lag > 0 or not args.contact_mm > 0:
-        raise CommandError("--max-lag and --contact-mm must be > 0")
-    ext = Extrinsics.load(args.extrinsics) if args.extrinsics else None
-    res = sync_session(args.session, write=args.write, extrinsics=ext, max_lag_s=args.max_lag,
-                       contact_m=args.contact_mm / 1000.0)
-    print(f"offset {1000 * res.offset_s:+.1f} ms (added to glove times), drift "
-          f"{res.drift_ppm:+.1f} ppm, correlation {res.peak:.2f}, {res.n_events} glove events")
-    if args.out:
-        TimeOffset(res.offset_ns, res.drift_ppm, res.t_ref_ns, "xcorr",
-                   {"correlation": res.peak, "events": res.n_events},
-                   [list(e) for e in res.events], source=str(args.session),
-                   meta={"t_ref": "first glove frame of the session"}).save(args.out)
         print(f"wrote {args.out}")
     if args.write:
         print(f"stored in {args.session}")

@@ -18,9 +18,11 @@ examples:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from drivers.sources import SOURCES
+
     p.add_argument("--camera", default="oak", metavar="SPEC",
-                   help="'oak' (first device) or 'oak:DEVICE_ID' (see 'capture devices'); other "
-                        "specs (replay:PATH, synthetic[:FPS]) go through drivers.sources")
+                   help=f"camera source: {SOURCES.help('camera', exclude=('none',))} "
+                        f"(default oak: the first OAK found; see 'capture devices')")
     p.add_argument("--seconds", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--resolution", default="640x400", metavar="WxH",
                    help="OAK depth resolution (default 640x400)")
@@ -42,19 +44,17 @@ def _parse_resolution(text: str) -> tuple[int, int]:
 
 def _open(args):
     from capture.cli import CommandError
+    from sessions.sources import SOURCES
 
     spec = args.camera.strip()
-    if spec == "oak" or spec.startswith("oak:"):
-        from drivers.oak import OakCamera, OakConfig, parse_camera_spec
-
+    settings = {}
+    if SOURCES.kind_for(spec, "camera").name == "oak":
         w, h = _parse_resolution(args.resolution)
-        cfg = OakConfig(width=w, height=h, fps=args.fps, preset=args.preset, reconnect=False)
-        return OakCamera(device_id=parse_camera_spec(spec), config=cfg)
-    try:
-        from drivers.sources import open_camera  # the sessions layer's spec parser
-    except ImportError:
-        raise CommandError(f"unknown camera {spec!r} (use 'oak' or 'oak:DEVICE_ID')") from None
-    return open_camera(spec)
+        settings = dict(width=w, height=h, fps=args.fps, preset=args.preset, reconnect=False)
+    cam = SOURCES.open(spec, "camera", **settings)
+    if cam is None:
+        raise CommandError("--camera none: nothing to preview")
+    return cam
 
 
 def run(args) -> int:
@@ -93,5 +93,5 @@ def run(args) -> int:
 
     monitor(cam, args.seconds, describe)
     if cam.counters.frames == 0:
-        raise CommandError(f"no depth frames received from {args.camera}")
+        raise CommandError(f"no depth frames received from {cam}")
     return 0

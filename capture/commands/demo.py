@@ -13,32 +13,29 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    import argparse as ap
-    import datetime as dt
-    import os
+    import sys
     import tempfile
 
     from capture.cli import CommandError
     from capture.commands import info, record, validate
     from sessions.demo_data import write_demo_sequence
+    from sessions.record import RecordRequest, default_out
 
     if args.duration <= 0:
         raise CommandError("--duration must be > 0")
-    stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
-    out = args.out or os.path.join("recordings", f"demo-{stamp}.h5")
+    out = args.out or default_out(prefix="demo-")
     with tempfile.TemporaryDirectory(prefix="vitam-demo-") as tmp:
         seq = write_demo_sequence(tmp)
         print(f"demo: generated a HOT-style sequence in {seq}")
         print(f"demo: recording {args.duration:g} s: virtual glove (40 Hz) + replay camera (30 fps, looped)")
-        rec_args = ap.Namespace(glove="emulated", camera=f"replay:{seq}", out=out,
-                                duration=args.duration, subject="demo", object="demobox",
-                                task="demo", notes="capture demo", calib=None, baud=921600,
-                                glove_rate=40.0, replay_rate=30.0, loop=True, quiet=False,
-                                disk_reserve=None)
-        rc = record.run(rec_args)
+        req = RecordRequest(out=out, glove="emulated", camera=f"replay:{seq}",
+                            duration_s=args.duration,
+                            metadata={"subject": "demo", "object": "demobox", "task": "demo",
+                                      "notes": "capture demo", "command": " ".join(sys.argv[1:])},
+                            glove_rate_hz=40.0, replay_rate_hz=30.0, replay_loop=True)
+        rc = record.record_and_report(req, prog="capture demo")
         if rc:
             return rc
     print()
-    info.run(ap.Namespace(session=out, json=False, events=False))
-    return validate.run(ap.Namespace(session=out, json=False, repair=False, out=None, quick=False,
-                                     force=False))
+    info.show(out)
+    return validate.check(out)

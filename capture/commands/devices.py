@@ -12,32 +12,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def discover_all() -> dict:
-    """Everything attached, by kind. Camera drivers add themselves to CAMERA_DISCOVERY."""
-    from drivers.glove import GloveDevice
+    """Everything attached, by kind: the glove kinds' scans under ``serial``, the camera kinds'
+    under ``cameras`` (both from the source table, drivers.sources). A scan that fails is
+    listed under ``errors`` (a broken camera stack must not hide the gloves)."""
+    from drivers.sources import SOURCES
 
-    out = {"serial": GloveDevice.discover(), "cameras": []}
-    for finder in CAMERA_DISCOVERY:
-        try:
-            out["cameras"].extend(finder())
-        except Exception as e:  # a broken camera stack must not hide the gloves
-            out.setdefault("errors", []).append(str(e))
+    out = {"serial": [], "cameras": []}
+    for role, key in (("glove", "serial"), ("camera", "cameras")):
+        for kind in SOURCES.for_role(role):
+            if kind.discover is None:
+                continue
+            try:
+                out[key].extend(kind.discover())
+            except Exception as e:
+                out.setdefault("errors", []).append(f"{kind.name}: {e}")
     return out
-
-
-def _oak_discovery():
-    from drivers.oak import OakCamera  # noqa: WPS433 (lazy: depthai is heavy)
-
-    return OakCamera.discover()
-
-
-CAMERA_DISCOVERY: list = []
-try:  # the OAK driver may not be installed in minimal setups
-    import importlib.util as _u
-
-    if _u.find_spec("drivers.oak") is not None:
-        CAMERA_DISCOVERY.append(_oak_discovery)
-except Exception:
-    pass
 
 
 def run(args) -> int:

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import argparse
 
+from drivers.errors import first_line
+
 NAME = "eval"
 HELP = "evaluate the force-aware hand-pose optimisation (refine, ablation)"
 DESCRIPTION = """\
@@ -16,10 +18,6 @@ Evaluate the force-aware hand-pose optimisation on HOT-style data with ground tr
 'capture simulate'). The start is the GT hand pose perturbed by a seeded noise model whose mean
 MPJPE is --noise-mm (the paper's net-only error on HOT: 13.6 mm); the refined poses are scored
 with MPJPE, PD and CIoU (docs/force-optimisation.md)."""
-
-MODES = ("tactile", "fixed", "off")
-PAIRS = ("keypoints", "vertices")
-
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", required=True, metavar="DIR",
@@ -87,6 +85,10 @@ def _check(args) -> None:
     from pathlib import Path
 
     from capture.cli import CommandError
+    # the choices live with the optimiser (imported here: it pulls in torch, which `capture
+    # --help` should not pay for)
+    from recon.eval_refine import NOISE_MODELS
+    from recon.force_opt import MODES, PAIRS, PRIORS
 
     if getattr(args, "mode", "tactile") not in MODES:
         raise CommandError(f"--mode must be one of {', '.join(MODES)}, got {args.mode!r}", 2)
@@ -94,10 +96,11 @@ def _check(args) -> None:
         raise CommandError(f"--pairs must be one of {', '.join(PAIRS)}, got {args.pairs!r}", 2)
     if args.noise_mm < 0:
         raise CommandError("--noise-mm must be >= 0", 2)
-    if args.noise_model not in ("pose", "joints"):
-        raise CommandError(f"--noise-model must be pose or joints, got {args.noise_model!r}", 2)
-    if args.prior not in (None, "net", "paper"):
-        raise CommandError(f"--prior must be net or paper, got {args.prior!r}", 2)
+    if args.noise_model not in NOISE_MODELS:
+        raise CommandError(f"--noise-model must be {' or '.join(NOISE_MODELS)}, got "
+                           f"{args.noise_model!r}", 2)
+    if args.prior is not None and args.prior not in PRIORS:
+        raise CommandError(f"--prior must be {' or '.join(PRIORS)}, got {args.prior!r}", 2)
     if not 0.0 <= args.noise_corr < 1.0:
         raise CommandError(f"--noise-corr must be within [0, 1), got {args.noise_corr}", 2)
     if args.iterations is not None and args.iterations < 0:
@@ -135,13 +138,13 @@ def run(args) -> int:
                                noise_model=args.noise_model, progress=bar,
                                noise_corr=args.noise_corr)
     except HotFormatError as e:
-        raise CommandError(str(e)) from None
+        raise CommandError(first_line(e)) from None
     finally:
         bar.close()
 
     if args.eval_command == "refine":
         if args.json:
-            print(json.dumps(rep.to_json()))
+            print(json.dumps(rep.to_dict()))
             return 0
         print(f"{rep.sequences} sequences, {rep.frames} frames; mode {rep.mode}, pairs "
               f"{rep.pairs}; start noise {rep.noise_mm:.1f} mm (seed {rep.seed})")
@@ -158,7 +161,7 @@ def run(args) -> int:
         return 0
 
     if args.json:
-        out = {name: r.to_json() for name, r in reps.items()}
+        out = {name: r.to_dict() for name, r in reps.items()}
         out["paper"] = {k: dict(zip(("mpjpe_mm", "pd_mm", "ciou_pct"), v))
                         for k, v in ev.PAPER_ABLATION.items()}
         print(json.dumps(out))

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from drivers.errors import first_line
+
 NAME = "export"
 HELP = "export a session to the HOT layout (--hot DIR) or Open3D's RGBD dataset layout (--open3d DIR)"
 DESCRIPTION = """--hot DIR: write the session as a HOT-style sequence under DIR
@@ -35,7 +37,7 @@ def run(args) -> int:
             n = len(s.camera) if s.camera is not None else 0
             state = s.state
     except SessionFormatError as e:
-        raise CommandError(str(e)) from None
+        raise CommandError(first_line(e)) from None
     if state == "recording":
         raise CommandError(f"{args.session} is not finalised (live or interrupted); "
                            f"run 'capture validate --repair' first")
@@ -49,6 +51,6 @@ def run(args) -> int:
             else:
                 out = export_open3d(args.session, args.open3d, progress=bar.update)
     except SessionFormatError as e:
-        raise CommandError(str(e)) from None
+        raise CommandError(first_line(e)) from None
     print(f"wrote {out}")
     return 0

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from drivers.fileio import HDF5_MAGIC, known_format
+
 NAME = "glove-dump"
 HELP = "decode a raw byte capture of a glove stream (counts frames, errors, byte order)"
 DESCRIPTION = """Decode a file of raw bytes as received from the glove's serial port (for
@@ -16,23 +18,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--npy", metavar="OUT.npy", help="write the raw counts as (N, 24, 48) uint16")
 
 
-_MAGIC = (
-    (b"\x89HDF\r\n\x1a\n", "an HDF5 file (a session? try 'capture info')"),
-    (b"\x93NUMPY", "a NumPy .npy array"),
-    (b"PK\x03\x04", "a zip archive (.npz?)"),
-    (b"\x89PNG", "a PNG image"),
-    (b"\x1f\x8b", "a gzip archive"),
-    (b"\x7fELF", "an executable"),
-    (b"%PDF", "a PDF document"),
-)
-
-
 def foreign_format(data: bytes) -> str | None:
-    """Name of a well-known file format ``data`` starts with, or None."""
-    for magic, what in _MAGIC:
-        if data.startswith(magic):
-            return what
-    return None
+    """Name of a well-known file format ``data`` starts with (drivers.fileio), or None."""
+    what = known_format(data)
+    if what and data.startswith(HDF5_MAGIC):
+        what += " (a session? try 'capture info')"
+    return what
 
 
 def run(args) -> int:

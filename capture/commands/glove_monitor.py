@@ -8,7 +8,11 @@ HELP = "live view of a glove: frame rate, errors, drops and the most loaded regi
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("port", help="serial port, pyserial URL (socket://HOST:PORT) or 'emulated'")
+    from drivers.sources import SOURCES
+
+    p.add_argument("port", metavar="GLOVE",
+                   help=f"glove source: {SOURCES.help('glove', exclude=('none',))} "
+                        f"(e.g. /dev/ttyUSB0, socket://HOST:PORT)")
     p.add_argument("--seconds", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--baud", type=int, default=921600)
     p.add_argument("--calib", metavar="FILE", help="calibration file (default: the built-in table)")
@@ -18,13 +22,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     from capture.cli import CommandError
     from capture.commands._live import monitor
-    from drivers.glove import open_glove
     from drivers.glove_convert import GloveCalibration, default_calibration
     from drivers.glove_layout import default_layout
 
     if args.seconds is not None and args.seconds <= 0:
         raise CommandError("--seconds must be > 0")
     calib = GloveCalibration.load(args.calib) if args.calib else default_calibration()
+    from sessions.sources import open_glove
+
     layout = default_layout()
     glove = open_glove(args.port, baudrate=args.baud)
 
@@ -34,10 +39,11 @@ def run(args) -> int:
             m = layout.region_means(calib.force(fr.raw), calib.mask)
             order = m.argsort()[::-1][: args.top]
             top = "  ".join(f"{layout.region_names[j]}={m[j]:.3g}" for j in order)
-        return (f"crc-err {c.checksum_errors}  skipped {c.bytes_skipped} B  dropped {c.dropped}"
+        return (f"crc-err {getattr(c, 'checksum_errors', 0)}  skipped "
+                f"{getattr(c, 'bytes_skipped', 0)} B  dropped {c.dropped}"
                 f"  order {glove.byte_order or '-'}  | {top}")
 
     monitor(glove, args.seconds, describe)
     if glove.counters.frames == 0:
-        raise CommandError(f"no glove frames received from {args.port}")
+        raise CommandError(f"no glove frames received from {glove}")
     return 0

@@ -28,10 +28,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="seconds of live data before the screenshot (default 2)")
     p.add_argument("--sessions", metavar="DIR",
                    help="session folder for recording and the browser (default ./recordings)")
-    p.add_argument("--glove", metavar="PORT",
-                   help="connect this glove at start: port path, pyserial URL or 'emulated'")
+    from drivers.sources import SOURCES
+
+    p.add_argument("--glove", metavar="SPEC",
+                   help=f"connect this glove at start: {SOURCES.help('glove', exclude=('none',))}")
     p.add_argument("--camera", metavar="SPEC",
-                   help="connect this camera at start: oak[:ID] | replay:PATH | synthetic[:FPS] | none")
+                   help=f"connect this camera at start: {SOURCES.help('camera')}")
     p.add_argument("--fps", type=float, default=30.0, metavar="HZ",
                    help="view refresh rate in Hz, 10-60 (default 30)")
 

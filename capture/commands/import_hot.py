@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from drivers.errors import first_line
+
 NAME = "import-hot"
 HELP = "import a HOT-style sequence (or all under a directory) into session file(s)"
 DESCRIPTION = """Import a HOT-style sequence directory (ROOT/<class>/<object>/SequenceNNN/DepthNNN)
@@ -70,7 +72,7 @@ def run(args) -> int:
                 bar.set_postfix_str(default_name(q))
                 import_hot(q, o, fps=args.fps, calibration=calib, progress=bar.update)
     except HotFormatError as e:
-        raise CommandError(str(e)) from None
+        raise CommandError(first_line(e)) from None
     for q, o in outs:
         print(f"{q} -> {o} ({os.path.getsize(o) / 1e6:.1f} MB)")
     return 0

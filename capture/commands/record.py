@@ -19,11 +19,12 @@ examples:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--glove", default="none", metavar="PORT|URL|emulated|none",
-                   help="glove serial port, pyserial URL, 'emulated' (starts a virtual glove) or 'none'")
+    from drivers.sources import SOURCES
+
+    p.add_argument("--glove", default="none", metavar="SPEC",
+                   help=f"glove source: {SOURCES.help('glove')} (default none)")
     p.add_argument("--camera", default="none", metavar="SPEC",
-                   help="oak[:ID] | none | replay:PATH (HOT dir or session .h5) | synthetic[:FPS] "
-                        "(default none)")
+                   help=f"camera source: {SOURCES.help('camera')} (default none)")
     p.add_argument("--out", metavar="FILE.h5",
                    help="output file (default ./recordings/<UTC timestamp>.h5)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
@@ -48,120 +49,89 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no live status line")
 
 
-def default_out() -> str:
-    import datetime as dt
+def request_from_args(args):
+    """The record request the command line describes (one-line ValueError on bad values)."""
     import os
+    import sys
 
-    stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
-    return os.path.join("recordings", f"{stamp}.h5")
+    from sessions.record import RecordRequest
+
+    ext = args.extrinsics
+    return RecordRequest(
+        out=args.out, glove=args.glove, camera=args.camera,
+        metadata={"subject": args.subject, "object": args.object, "task": args.task,
+                  "notes": args.notes, "command": " ".join(sys.argv[1:])},
+        calibration=args.calib, extrinsics=ext,
+        extrinsics_source=f"capture record --extrinsics {os.path.abspath(ext)}" if ext else "",
+        duration_s=args.duration,
+        disk_reserve_bytes=None if args.disk_reserve is None else int(args.disk_reserve * 1e6),
+        glove_baud=args.baud, glove_rate_hz=args.glove_rate, replay_rate_hz=args.replay_rate,
+        replay_loop=args.loop)
 
 
 def run(args) -> int:
+    return record_and_report(request_from_args(args), quiet=args.quiet)
+
+
+def record_and_report(req, quiet: bool = False, prog: str = "capture record") -> int:
+    """Record ``req`` (a sessions.record.RecordRequest) with a live status line on stdout;
+    Ctrl-C / SIGTERM stop cleanly. Prints the saved file's summary; a failed recording is a
+    CommandError (one line), a failed write leaves the process at once with status 1."""
     import os
     import signal
     import sys
+    import threading
     import time
 
     from capture.cli import CommandError
-    from drivers.glove_convert import GloveCalibration, default_calibration
-    from drivers.sources import open_camera
-    from sessions.recorder import Recorder, RecorderConfig
+    from sessions.record import record_session
 
-    if args.duration is not None and args.duration <= 0:
-        raise CommandError("--duration must be > 0")
-    if args.glove_rate <= 0:
-        raise CommandError("--glove-rate must be > 0")
-    if args.glove == "none" and args.camera == "none":
-        raise CommandError("nothing to record: give --glove and/or --camera")
-    if args.disk_reserve is not None and args.disk_reserve < 0:
-        raise CommandError("--disk-reserve must be >= 0")
-    reserve = None if args.disk_reserve is None else int(args.disk_reserve * 1e6)
-    calib = GloveCalibration.load(args.calib) if args.calib else default_calibration()
-    ext = None
-    ext_path = getattr(args, "extrinsics", None)    # callers building a Namespace (demo) may omit it
-    if ext_path:
-        from calib.files import CalibrationError, Extrinsics
-
-        if args.camera == "none":
-            raise CommandError("--extrinsics needs a camera (--camera)")
-        try:
-            ext = Extrinsics.load(ext_path)
-        except CalibrationError as e:
-            raise CommandError(f"--extrinsics {ext_path}: {e}") from None
-    out = args.out or default_out()
-    if not out.endswith(".h5"):
-        raise CommandError(f"--out {out}: a session file name must end in .h5")
-
-    glove = None
-    device_configs = {}
-    if args.glove != "none":
-        from drivers.glove import open_glove
-        from drivers.virtual_glove import VirtualGloveConfig
-
-        emu = VirtualGloveConfig(rate_hz=args.glove_rate,
-                                 baudrate=0 if args.glove_rate > 39 else 921600)
-        glove = open_glove(args.glove, baudrate=args.baud, reconnect=args.glove != "emulated",
-                           emulator_config=emu)
-        device_configs["glove"] = glove.config
-        if args.glove == "emulated":
-            device_configs["glove_emulator"] = emu
-    kw = {}
-    if args.camera.startswith("replay:"):
-        kw = {"rate_hz": args.replay_rate, "loop": args.loop}
-    camera = open_camera(args.camera, **kw)
-    meta = {"subject": args.subject, "object": args.object, "task": args.task,
-            "notes": args.notes, "command": " ".join(sys.argv[1:])}
-    rec = Recorder(out, glove, camera, metadata=meta, calibration=calib,
-                   config=RecorderConfig(duration_s=args.duration, disk_reserve_bytes=reserve),
-                   device_configs=device_configs, extrinsics=ext,
-                   extrinsics_source=(f"capture record --extrinsics {os.path.abspath(ext_path)}"
-                                      if ext else ""))
-    stop_requests = []
+    stop = threading.Event()
 
     def on_signal(signum, frame):   # no printing here: the main loop may be mid-print
-        stop_requests.append(signum)
-        rec.stop(wait=False)
+        stop.set()
+
+    tty = sys.stdout.isatty()
+    shown = {"last": 0.0, "announced": False}
+
+    def on_start(rec) -> None:
+        if not quiet:
+            print(f"recording to {rec.path} (Ctrl-C stops)", flush=True)
+
+    def on_status(st) -> None:
+        if quiet:
+            return
+        if stop.is_set() and not shown["announced"]:
+            shown["announced"] = True
+            print("\nstopping: finalising the file ...", flush=True)
+        now = time.monotonic()
+        if now - shown["last"] >= (0.5 if tty else 1.0):
+            shown["last"] = now
+            line = st.line()
+            if tty:
+                print("\r" + line[:160].ljust(120), end="", flush=True)
+            else:
+                print(line, flush=True)
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    tty = sys.stdout.isatty()
     try:
-        rec.start()
-        if not args.quiet:
-            print(f"recording to {rec.path} (Ctrl-C stops)", flush=True)
-        last = 0.0
-        announced = False
-        while not rec.wait(0.1):
-            if stop_requests and not announced and not args.quiet:
-                announced = True
-                print("\nstopping: finalising the file ...", flush=True)
-            now = time.monotonic()
-            if not args.quiet and now - last >= (0.5 if tty else 1.0):
-                last = now
-                line = rec.status().line()
-                if tty:
-                    print("\r" + line[:160].ljust(120), end="", flush=True)
-                else:
-                    print(line, flush=True)
+        res = record_session(req, on_start=on_start, on_status=on_status, stop_event=stop)
     finally:
-        if not rec.done:           # an exception in this loop: still finalise the file
-            rec.stop(wait=True)
         for s, h in old.items():
             signal.signal(s, h)
-        if tty and not args.quiet:
+        if tty and not quiet:
             print()
-    st = rec.status()
-    if rec.abandoned:
+    if res.abandoned:
         # A write failed (disk full, I/O error): the file was left as a crash leaves it and the
         # HDF5 library must not tear down (it would retry the writes). Leave now.
-        import os
-
-        print(f"capture record: error: {rec.error}", file=sys.stderr, flush=True)
+        print(f"{prog}: error: {res.error}", file=sys.stderr, flush=True)
         sys.stdout.flush()
         os._exit(1)
-    if rec.error:
-        raise CommandError(rec.error)
+    if res.error:
+        raise CommandError(res.error)
+    st = res.status
     frames = ", ".join(f"{n} {s.frames} frames ({s.dropped} dropped)" for n, s in st.streams.items())
-    print(f"saved {rec.result_path}: {frames}, {st.elapsed_s:.1f} s, {st.file_bytes / 1e6:.1f} MB")
-    if sum(s.frames for s in st.streams.values()) == 0:
+    print(f"saved {res.path}: {frames}, {st.elapsed_s:.1f} s, {st.file_bytes / 1e6:.1f} MB")
+    if res.frames == 0:
         raise CommandError("no frames were recorded (is the device sending?)")
     return 0

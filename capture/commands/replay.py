@@ -31,7 +31,7 @@ def run(args) -> int:
 
     from capture.cli import CommandError
     from drivers.device import DeviceError, DeviceNotFound, DeviceState
-    from drivers.replay import ReplayCamera, ReplayGlove
+    from sessions.sources import SOURCES
 
     if args.speed <= 0:
         raise CommandError("--speed must be > 0")
@@ -61,9 +61,10 @@ def run(args) -> int:
     else:
         rates = {"glove": 30.0, "camera": 30.0}   # HOT: one force array per point cloud
     devs = {}
-    for name, cls in (("glove", ReplayGlove), ("camera", ReplayCamera)):
+    for name in ("glove", "camera"):
         if name in rates:
-            devs[name] = cls(src, rate_hz=rates[name] * args.speed, loop=args.loop)
+            devs[name] = SOURCES.open(f"replay:{src}", name, rate_hz=rates[name] * args.speed,
+                                      loop=args.loop)
     master = slave = None
     if args.glove_out and "glove" in devs:
         import tty

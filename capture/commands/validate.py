@@ -25,37 +25,49 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
+    from capture.cli import CommandError
+
+    if args.out and not args.repair:
+        raise CommandError("--out only makes sense with --repair")
+    return check(args.session, as_json=args.json, repair=args.repair, out=args.out,
+                 quick=args.quick, force=args.force)
+
+
+def check(session, as_json: bool = False, repair: bool = False, out=None, quick: bool = False,
+          force: bool = False) -> int:
+    """Print the validation report (text, or one JSON object), repairing first if asked.
+    Returns 0 only when the file is sound; a file that is not a session is a one-line
+    CommandError in text mode."""
     import json
 
     from capture.cli import CommandError
     from sessions.format import SessionFormatError
-    from sessions.validate import repair, validate
+    from sessions.info import check_session
 
-    if args.out and not args.repair:
-        raise CommandError("--out only makes sense with --repair")
-    rep = validate(args.session, quick=args.quick)
-    if rep.state == "unknown" and not args.json:   # not a session at all: one line
-        raise CommandError(rep.problems[0] if rep.problems else f"{args.session}: cannot validate")
-    repaired = None
-    if args.repair and rep.repairable or (args.repair and args.force and rep.state == "recording"):
-        try:
-            repaired = repair(rep.path, out=args.out, force=args.force)
-        except (SessionFormatError, OSError) as e:
-            raise CommandError(f"repair failed: {e}") from None
-        rep = validate(repaired, quick=args.quick)
-    if args.json:
-        d = rep.as_dict()
-        if repaired:
-            d["repaired_to"] = str(repaired)
+    try:
+        res = check_session(session, quick=quick, repair_it=repair, out=out, force=force)
+    except SessionFormatError as e:
+        raise CommandError(str(e)) from None
+    rep = res.report
+    if rep.state == "unknown" and not as_json:   # not a session at all: one line
+        raise CommandError(rep.problems[0] if rep.problems else f"{session}: cannot validate")
+    if as_json:
+        d = rep.to_dict()
+        if res.repaired:
+            d["repaired_to"] = str(res.repaired)
         print(json.dumps(d))
-    else:
-        if repaired:
-            print(f"repaired -> {repaired}")
-        verdict = "sound" if rep.sound else "NOT sound"
-        counts = ", ".join(f"{k} {v} frames" for k, v in rep.counts.items())
-        print(f"{rep.path}: {verdict} ({rep.state}{'; ' + counts if counts else ''})")
-        for pr in rep.problems:
-            print(f"  problem: {pr}")
-        for w in rep.warnings:
-            print(f"  note: {w}")
+        return 0 if rep.sound else 1
+    for line in text_lines(rep, res.repaired):
+        print(line)
     return 0 if rep.sound else 1
+
+
+def text_lines(rep, repaired=None) -> list[str]:
+    """The text report of a ``sessions.validate.Report`` (and the repaired file, if any)."""
+    out = [f"repaired -> {repaired}"] if repaired else []
+    verdict = "sound" if rep.sound else "NOT sound"
+    counts = ", ".join(f"{k} {v} frames" for k, v in rep.counts.items())
+    out.append(f"{rep.path}: {verdict} ({rep.state}{'; ' + counts if counts else ''})")
+    out += [f"  problem: {pr}" for pr in rep.problems]
+    out += [f"  note: {w}" for w in rep.warnings]
+    return out

@@ -1,9 +1,12 @@
 """Calibration tab: tare (with a progress bar), dead-taxel view, load/save a calibration file,
-and the glove <-> camera time-offset estimate from a session.
+the glove <-> camera time-offset estimate from a session, and the camera extrinsics.
 
-All maths is the calib package's (``calib.tare``, ``calib.time_sync``); this tab collects the
-frames, runs those functions in background tasks and shows the results. The calibration in use
-is the app's (``MainWindow.calibration``): the views draw with it and new recordings snapshot it.
+The procedures are the library's, the same ones ``capture calibrate`` runs: the tab builds a
+``calib.tare_job.TareJob`` / ``sessions.calibrate.SyncJob`` / ``calib.extrinsics_job.ExtrinsicsJob``
+from its controls and runs ``sessions.calibrate.run_tare`` / ``run_time_sync`` /
+``run_extrinsics`` in background tasks, then shows the results.
+The calibration in use is the app's (``MainWindow.calibration``): it is the tare's base (its
+curves and rest levels), the views draw with it and new recordings snapshot it.
 """
 from __future__ import annotations
 
@@ -13,9 +16,13 @@ import numpy as np
 import pyqtgraph as pg
 from PySide6 import QtCore, QtWidgets
 
+from calib.extrinsics_job import DEFAULT_BOARD, ExtrinsicsJob
+from calib.tare_job import TareJob
+from drivers.errors import CalibrationError, first_line
+from drivers.glove_convert import GloveCalibration, default_calibration
+from drivers.glove_layout import default_layout
 from drivers.glove_spec import COLS, ROWS
-
-from drivers.errors import first_line
+from sessions.calibrate import SyncJob, run_extrinsics, run_tare, run_time_sync
 
 from .workers import run_in_background
 
@@ -47,8 +54,7 @@ class CalibrationTab(QtWidgets.QWidget):
         self.window = window
         self.tare_result = None
         self.sync_result = None
-        from drivers.glove_layout import default_layout
-
+        self.extrinsics_result = None
         self.layout_ = default_layout()
 
         # ---- tare -----------------------------------------------------------------------------
@@ -62,14 +68,32 @@ class CalibrationTab(QtWidgets.QWidget):
         self.tare_progress = QtWidgets.QProgressBar()
         self.tare_progress.setRange(0, 100)
         self.tare_progress.setValue(0)
+        self.tare_recording = QtWidgets.QLineEdit()
+        self.tare_recording.setPlaceholderText("the connected glove (or a recording: .npz / .h5)")
+        tare_browse = QtWidgets.QToolButton(text="\u2026")
+        tare_browse.clicked.connect(self._tare_browse)
+        self.tare_start = QtWidgets.QDoubleSpinBox()
+        self.tare_start.setRange(0.0, 1e6)
+        self.tare_start.setSuffix(" s")
+        self.tare_start.setToolTip("where the rest starts in a session recording (.h5), seconds "
+                                   "from its first glove frame")
+        self.tare_drift = QtWidgets.QCheckBox("track drift in sessions recorded with it")
+        self.tare_drift.setToolTip("store drift-tracker settings in the calibration (calib.drift): "
+                                   "each region's baseline follows slow drift while unloaded")
         self.tare_label = QtWidgets.QLabel("Keep the hand still and unloaded while the tare runs.")
         self.tare_label.setWordWrap(True)
         tl = QtWidgets.QGridLayout(tare_box)
-        tl.addWidget(QtWidgets.QLabel("Duration"), 0, 0)
-        tl.addWidget(self.tare_seconds, 0, 1)
-        tl.addWidget(self.tare_button, 0, 2)
-        tl.addWidget(self.tare_progress, 1, 0, 1, 3)
-        tl.addWidget(self.tare_label, 2, 0, 1, 3)
+        tl.addWidget(QtWidgets.QLabel("Frames from"), 0, 0)
+        tl.addWidget(self.tare_recording, 0, 1)
+        tl.addWidget(tare_browse, 0, 2)
+        tl.addWidget(QtWidgets.QLabel("Duration"), 1, 0)
+        tl.addWidget(self.tare_seconds, 1, 1)
+        tl.addWidget(self.tare_button, 1, 2)
+        tl.addWidget(QtWidgets.QLabel("Start"), 2, 0)
+        tl.addWidget(self.tare_start, 2, 1)
+        tl.addWidget(self.tare_drift, 3, 0, 1, 3)
+        tl.addWidget(self.tare_progress, 4, 0, 1, 3)
+        tl.addWidget(self.tare_label, 5, 0, 1, 3)
 
         # ---- file -----------------------------------------------------------------------------
         file_box = QtWidgets.QGroupBox("Calibration file")
@@ -96,6 +120,8 @@ class CalibrationTab(QtWidgets.QWidget):
         self.sync_button = QtWidgets.QPushButton("Estimate")
         self.sync_button.clicked.connect(lambda: self.estimate_offset(self.sync_path.text()))
         self.sync_write = QtWidgets.QCheckBox("write it into the session")
+        self.sync_out = QtWidgets.QLineEdit()
+        self.sync_out.setPlaceholderText("also save a time-offset file (optional)")
         self.sync_label = QtWidgets.QLabel("")
         self.sync_label.setWordWrap(True)
         sl = QtWidgets.QGridLayout(sync_box)
@@ -103,12 +129,45 @@ class CalibrationTab(QtWidgets.QWidget):
         sl.addWidget(browse, 0, 1)
         sl.addWidget(self.sync_button, 0, 2)
         sl.addWidget(self.sync_write, 1, 0, 1, 3)
-        sl.addWidget(self.sync_label, 2, 0, 1, 3)
+        sl.addWidget(self.sync_out, 2, 0, 1, 3)
+        sl.addWidget(self.sync_label, 3, 0, 1, 3)
+
+        # ---- extrinsics -----------------------------------------------------------------------
+        ext_box = QtWidgets.QGroupBox("Camera \u2192 table extrinsics")
+        self.ext_input = QtWidgets.QLineEdit()
+        self.ext_input.setPlaceholderText("camera (oak, replay:PATH, synthetic) or a file: "
+                                          "points .npy, board image, extrinsics .json")
+        self.ext_method = QtWidgets.QComboBox()
+        self.ext_method.addItems(["auto", "board", "plane"])
+        self.ext_board = QtWidgets.QLineEdit(DEFAULT_BOARD)
+        self.ext_intrinsics = QtWidgets.QLineEdit()
+        self.ext_intrinsics.setPlaceholderText("fx,fy,cx,cy (pixels; for a board image)")
+        self.ext_out = QtWidgets.QLineEdit()
+        self.ext_out.setPlaceholderText("extrinsics file to write (optional)")
+        self.ext_write = QtWidgets.QLineEdit()
+        self.ext_write.setPlaceholderText("also store in this finished session (.h5, optional)")
+        self.ext_button = QtWidgets.QPushButton("Estimate")
+        self.ext_button.clicked.connect(self.estimate_extrinsics)
+        self.ext_label = QtWidgets.QLabel("")
+        self.ext_label.setWordWrap(True)
+        el = QtWidgets.QGridLayout(ext_box)
+        el.addWidget(self.ext_input, 0, 0, 1, 2)
+        el.addWidget(self.ext_button, 0, 2)
+        el.addWidget(QtWidgets.QLabel("Method"), 1, 0)
+        el.addWidget(self.ext_method, 1, 1)
+        el.addWidget(QtWidgets.QLabel("Board"), 2, 0)
+        el.addWidget(self.ext_board, 2, 1, 1, 2)
+        el.addWidget(QtWidgets.QLabel("Intrinsics"), 3, 0)
+        el.addWidget(self.ext_intrinsics, 3, 1, 1, 2)
+        el.addWidget(self.ext_out, 4, 0, 1, 3)
+        el.addWidget(self.ext_write, 5, 0, 1, 3)
+        el.addWidget(self.ext_label, 6, 0, 1, 3)
 
         left = QtWidgets.QVBoxLayout()
         left.addWidget(tare_box)
         left.addWidget(file_box)
         left.addWidget(sync_box)
+        left.addWidget(ext_box)
         left.addStretch(1)
 
         # ---- dead-taxel view -----------------------------------------------------------------
@@ -136,8 +195,12 @@ class CalibrationTab(QtWidgets.QWidget):
         lay = QtWidgets.QHBoxLayout(self)
         lw = QtWidgets.QWidget()
         lw.setLayout(left)
-        lw.setMaximumWidth(520)
-        lay.addWidget(lw)
+        scroll = QtWidgets.QScrollArea()   # four boxes outgrow a small window's height
+        scroll.setWidget(lw)
+        scroll.setWidgetResizable(True)
+        scroll.setFrameShape(QtWidgets.QFrame.Shape.NoFrame)
+        scroll.setMaximumWidth(540)
+        lay.addWidget(scroll)
         lay.addLayout(right, 1)
         self.show_calibration(window.calibration)
 
@@ -158,43 +221,54 @@ class CalibrationTab(QtWidgets.QWidget):
         self.calibration_changed.emit(calib)
 
     # ---- tare ----------------------------------------------------------------------------------
+    def _tare_browse(self) -> None:
+        path, _ = QtWidgets.QFileDialog.getOpenFileName(
+            self, "Rest frames", "", "Recordings (*.npz *.h5);;All files (*)")
+        if path:
+            self.tare_recording.setText(path)
+
+    def tare_job(self):
+        """The TareJob of the controls, base = the calibration in use (None + a message when
+        the controls do not make one)."""
+        recording = self.tare_recording.text().strip() or None
+        hub = self.window.hub
+        if recording is None:
+            if hub.glove is None:
+                self.window.show_error("Tare", "Connect the glove first (Devices panel).")
+                return None
+            if self.window.recording.is_recording:
+                self.window.show_error("Tare", "Stop the recording before taring.")
+                return None
+        try:
+            return TareJob(glove=None if recording else (hub.glove_spec or str(hub.glove)),
+                           recording=recording, seconds=float(self.tare_seconds.value()),
+                           start_s=float(self.tare_start.value()), base=self.window.calibration,
+                           drift=self.tare_drift.isChecked())
+        except CalibrationError as e:
+            self.window.show_error("Tare", first_line(e))
+            return None
+
     def start_tare(self):
-        glove = self.window.hub.glove
-        if glove is None:
-            self.window.show_error("Tare", "Connect the glove first (Devices panel).")
+        job = self.tare_job()
+        if job is None:
             return None
-        if self.window.recording.is_recording:
-            self.window.show_error("Tare", "Stop the recording before taring.")
-            return None
-        seconds = float(self.tare_seconds.value())
-        base = self.window.calibration
+        glove = None if job.recording else self.window.hub.glove
         self.tare_button.setEnabled(False)
         self.tare_progress.setValue(0)
-        self.tare_label.setText("taring \u2026 keep the hand still")
+        self.tare_label.setText("taring \u2026 keep the hand still" if glove is not None
+                                else f"taring from {Path(job.recording).name} \u2026")
 
         def work(task):
-            from calib.tare import compute_tare, record_frames
+            return run_tare(job, glove=glove, progress=task.report,
+                            cancelled=lambda: task.cancelled)
 
-            glove.read_available()   # only frames from now on
-            chunks, step, done = [], 0.25, 0.0
-            while done < seconds - 1e-9:
-                if task.cancelled:
-                    raise RuntimeError("tare cancelled")
-                dt = min(step, seconds - done)
-                chunks.append(record_frames(glove, dt))
-                done += dt
-                task.report(done / seconds)
-            frames = np.concatenate(chunks)
-            res = compute_tare(frames, self.layout_)
-            return res, res.apply(base)
-
-        def finished(out):
-            res, calib = out
-            self.tare_result = res
+        def finished(outcome):
+            self.tare_result = outcome.result
             self.tare_button.setEnabled(True)
             self.tare_progress.setValue(100)
-            self.tare_label.setText(res.summary())
-            self._apply(calib, res.reasons)
+            drift = "; drift tracking on" if outcome.calibration.drift else ""
+            self.tare_label.setText(outcome.result.summary() + drift)
+            self._apply(outcome.calibration, outcome.result.reasons)
 
         def failed(msg):
             self.tare_button.setEnabled(True)
@@ -208,8 +282,6 @@ class CalibrationTab(QtWidgets.QWidget):
 
     # ---- files -----------------------------------------------------------------------------------
     def load_calibration(self, path: str) -> bool:
-        from drivers.glove_convert import GloveCalibration
-
         try:
             calib = GloveCalibration.load(path)
         except Exception as e:
@@ -224,18 +296,22 @@ class CalibrationTab(QtWidgets.QWidget):
         if path:
             self.load_calibration(path)
 
+    def save_calibration(self, path: str) -> bool:
+        """Write the calibration in use to ``path`` (atomically); a message box on failure."""
+        try:
+            self.window.calibration.save(path)
+        except Exception as e:
+            self.window.show_error("Calibration", f"Cannot save {path}:\n{first_line(e)}")
+            return False
+        return True
+
     def _save_dialog(self) -> None:
         path, _ = QtWidgets.QFileDialog.getSaveFileName(self, "Save the calibration", "calibration.json",
                                                         "Calibration (*.json)")
         if path:
-            try:
-                self.window.calibration.save(path)
-            except Exception as e:
-                self.window.show_error("Calibration", f"Cannot save {path}:\n{e}")
+            self.save_calibration(path)
 
     def reset_calibration(self) -> None:
-        from drivers.glove_convert import default_calibration
-
         self._apply(default_calibration())
 
     # ---- time offset -------------------------------------------------------------------------------
@@ -250,22 +326,24 @@ class CalibrationTab(QtWidgets.QWidget):
             self.window.show_error("Time offset", "Choose a session file first.")
             return None
         write = self.sync_write.isChecked()
+        try:
+            job = SyncJob(path, write=write, out=self.sync_out.text().strip() or None)
+        except CalibrationError as e:
+            self.window.show_error("Time offset", first_line(e))
+            return None
         self.sync_button.setEnabled(False)
         self.sync_label.setText("estimating \u2026")
 
         def work(task):
-            from calib import time_sync
+            return run_time_sync(job)
 
-            fn = getattr(time_sync, "sync_session", None)
-            if fn is None:
-                raise RuntimeError("this version of calib.time_sync has no session-level "
-                                   "estimate (sync_session)")
-            return fn(Path(path), write=write)
-
-        def finished(res):
-            self.sync_result = res
+        def finished(outcome):
+            self.sync_result = outcome.result
             self.sync_button.setEnabled(True)
-            self.sync_label.setText(_describe_sync(res, write))
+            text = _describe_sync(outcome.result, write)
+            if job.out:
+                text += f", saved in {Path(job.out).name}"
+            self.sync_label.setText(text)
 
         def failed(msg):
             self.sync_button.setEnabled(True)
@@ -273,6 +351,50 @@ class CalibrationTab(QtWidgets.QWidget):
             self.window.show_error("Time offset", f"{Path(path).name}: {msg}")
 
         return run_in_background(work, finished, failed, name="time-sync")
+
+    # ---- extrinsics --------------------------------------------------------------------------------
+    def extrinsics_job(self):
+        """The ExtrinsicsJob of the controls (None + a message when they do not make one)."""
+        text = self.ext_input.text().strip()
+        if text and text == self.window.hub.camera_spec:
+            self.window.show_error("Extrinsics", "Disconnect the camera first: the calibration "
+                                                 "opens it itself.")
+            return None
+        try:
+            return ExtrinsicsJob.for_input(
+                text, intrinsics=self.ext_intrinsics.text().strip() or None,
+                board=self.ext_board.text().strip() or DEFAULT_BOARD,
+                method=self.ext_method.currentText(), out=self.ext_out.text().strip() or None,
+                write=self.ext_write.text().strip() or None)
+        except CalibrationError as e:
+            self.window.show_error("Extrinsics", first_line(e))
+            return None
+
+    def estimate_extrinsics(self):
+        job = self.extrinsics_job()
+        if job is None:
+            return None
+        self.ext_button.setEnabled(False)
+        self.ext_label.setText("estimating \u2026")
+
+        def finished(ext):
+            self.extrinsics_result = ext
+            self.ext_button.setEnabled(True)
+            parts = [f"by {ext.method}"] + [f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
+                                            for k, v in ext.residual.items()]
+            if job.out:
+                parts.append(f"saved in {Path(job.out).name}")
+            if job.write:
+                parts.append(f"stored in {Path(job.write).name}")
+            self.ext_label.setText(", ".join(parts))
+
+        def failed(msg):
+            self.ext_button.setEnabled(True)
+            self.ext_label.setText(f"no extrinsics: {msg}")
+            self.window.show_error("Extrinsics", msg)
+
+        return run_in_background(lambda task: run_extrinsics(job), finished, failed,
+                                 name="extrinsics")
 
 
 def _describe_sync(res, written: bool) -> str:

@@ -1,17 +1,20 @@
 """Devices panel: pick, connect and watch the glove and the depth camera.
 
-The devices themselves are the drivers' (``drivers.glove.open_glove``, ``drivers.sources.open_camera``);
-``DeviceHub`` only owns the objects for the app, opens/closes them in background threads and
-announces changes. Device specs are the CLI's: glove ``emulated`` | port path | pyserial URL;
-camera ``none`` | ``oak[:ID]`` | ``replay:PATH``.
+The devices themselves come from the source table (``sessions.sources``: spec -> config ->
+device); ``DeviceHub`` only owns the objects for the app, opens/closes them in background
+threads and announces changes. Device specs are the CLI's, and the pickers' fixed entries and
+scans come from the same table (``SOURCES.choices`` / ``SOURCES.discover``).
 """
 from __future__ import annotations
 
 from PySide6 import QtCore, QtWidgets
 
+from drivers.sources import EMULATED
+from sessions.sources import SOURCES, open_glove
+
 from .workers import run_in_background
 
-VIRTUAL_GLOVE = "virtual glove (emulated)"
+VIRTUAL_GLOVE = next(label for label, spec in SOURCES.choices("glove") if spec == EMULATED)
 STATE_COLORS = {
     "disconnected": "#6b7280", "connecting": "#eab308", "closed": "#6b7280", "open": "#60a5fa",
     "streaming": "#22c55e", "reconnecting": "#f59e0b", "lost": "#ef4444", "finished": "#a78bfa",
@@ -21,11 +24,7 @@ STATE_COLORS = {
 
 def open_camera_spec(spec: str):
     """A camera device for a CLI camera spec (None for 'none'), not yet started."""
-    if spec in ("", "none"):
-        return None
-    from drivers.sources import open_camera
-
-    return open_camera(spec)
+    return SOURCES.open(spec, "camera")
 
 
 class DeviceHub(QtCore.QObject):
@@ -59,9 +58,9 @@ class DeviceHub(QtCore.QObject):
         self.changed.emit()
 
         def work(task):
-            from drivers.glove import open_glove
-
-            g = open_glove(spec)
+            # a real glove on a port or URL comes back by itself after an unplug, as in
+            # `capture record`; the virtual glove cannot be unplugged
+            g = open_glove(spec) if spec == EMULATED else open_glove(spec, reconnect=True)
             try:
                 g.start()
             except BaseException:
@@ -143,29 +142,12 @@ class DeviceHub(QtCore.QObject):
 
 def discover_gloves() -> list[tuple[str, str]]:
     """(label, spec) of the serial ports the glove driver sees (none on a bare machine)."""
-    try:
-        from drivers.glove import GloveDevice
-
-        ports = GloveDevice.discover()
-    except Exception:
-        return []
-    return [(f"{p['device']}  {p.get('description') or ''}".strip(), p["device"]) for p in ports]
+    return SOURCES.discover("glove")
 
 
 def discover_cameras() -> list[tuple[str, str]]:
     """(label, spec) of attached OAK cameras (empty when depthai or the driver is missing)."""
-    try:
-        from drivers.oak import OakCamera
-
-        found = OakCamera.discover()
-    except Exception:
-        return []
-    out = []
-    for d in found:
-        ident = d.get("device_id") or d.get("id") or d.get("mxid") or d.get("serial") or ""
-        name = d.get("name") or d.get("product") or "OAK"
-        out.append((f"{name} {ident}".strip(), f"oak:{ident}" if ident else "oak"))
-    return out
+    return SOURCES.discover("camera")
 
 
 class StateLamp(QtWidgets.QLabel):
@@ -196,8 +178,8 @@ class DevicesPanel(QtWidgets.QWidget):
         self.glove_box.setEditable(True)
         self.glove_box.setInsertPolicy(QtWidgets.QComboBox.InsertPolicy.NoInsert)
         self.glove_box.lineEdit().setPlaceholderText("port, socket://HOST:PORT or virtual")
-        self.glove_box.setToolTip("Discovered serial ports, the virtual glove, or type a port path "
-                                  "/ pyserial URL (e.g. socket://192.168.4.1:8888)")
+        self.glove_box.setToolTip("A glove source: " + SOURCES.help("glove", exclude=("none",))
+                                  + "\n" + SOURCES.help_lines("glove", exclude=("none",)))
         self.glove_refresh = QtWidgets.QToolButton(text="\u21bb")
         self.glove_refresh.setToolTip("Rescan serial ports")
         self.glove_refresh.clicked.connect(self.refresh_ports)
@@ -211,8 +193,8 @@ class DevicesPanel(QtWidgets.QWidget):
         self.camera_box = QtWidgets.QComboBox()
         self.camera_box.setEditable(True)
         self.camera_box.setInsertPolicy(QtWidgets.QComboBox.InsertPolicy.NoInsert)
-        self.camera_box.setToolTip("none, a discovered OAK, or replay:PATH (a session file or "
-                                   "a HOT sequence directory)")
+        self.camera_box.setToolTip("A camera source: " + SOURCES.help("camera")
+                                   + "\n" + SOURCES.help_lines("camera"))
         self.camera_browse = QtWidgets.QToolButton(text="\u2026")
         self.camera_browse.setToolTip("Replay a session file or a HOT sequence folder")
         self.camera_browse.setPopupMode(QtWidgets.QToolButton.ToolButtonPopupMode.InstantPopup)
@@ -263,8 +245,7 @@ class DevicesPanel(QtWidgets.QWidget):
     def refresh_ports(self) -> None:
         current = self.glove_box.currentText()
         self.glove_box.clear()
-        self.glove_box.addItem(VIRTUAL_GLOVE, "emulated")
-        for label, spec in discover_gloves():
+        for label, spec in SOURCES.choices("glove") + discover_gloves():
             self.glove_box.addItem(label, spec)
         if current and current != VIRTUAL_GLOVE:
             self.glove_box.setEditText(current)
@@ -275,9 +256,8 @@ class DevicesPanel(QtWidgets.QWidget):
         while holding Python's GIL (seen after repeated searches in one process), which would
         freeze the whole app; "OAK (first attached)" opens a camera without one."""
         self.camera_box.clear()
-        self.camera_box.addItem("none", "none")
-        self.camera_box.addItem("synthetic depth (demo, 30 fps)", "synthetic:30")
-        self.camera_box.addItem("OAK (first attached)", "oak")
+        for label, spec in SOURCES.choices("camera"):
+            self.camera_box.addItem(label, spec)
         if not scan:
             return None
 
@@ -305,8 +285,8 @@ class DevicesPanel(QtWidgets.QWidget):
         i = self.glove_box.findText(text)
         if i >= 0 and self.glove_box.itemData(i):
             return str(self.glove_box.itemData(i))
-        if text.lower() in ("virtual", "emulated", VIRTUAL_GLOVE):
-            return "emulated"
+        if text.lower() in ("virtual", EMULATED, VIRTUAL_GLOVE):
+            return EMULATED
         return text
 
     def camera_spec(self) -> str:
@@ -317,8 +297,9 @@ class DevicesPanel(QtWidgets.QWidget):
         return text
 
     def set_glove_spec(self, spec: str) -> None:
-        if spec == "emulated":
-            self.glove_box.setCurrentIndex(0)
+        i = self.glove_box.findData(spec)
+        if i >= 0:
+            self.glove_box.setCurrentIndex(i)
         else:
             self.glove_box.setEditText(spec)
 

@@ -1,10 +1,12 @@
 """Recording panel: session name and metadata fields, record/stop (space bar), marker (M),
 elapsed time, file size, rates, drops and skew per stream.
 
-Recording is ``sessions.recorder.Recorder``, the same one as `capture record`: it runs its own
-device-pump and writer threads; the GUI only starts it (in a background task), polls its
-non-blocking ``status()`` twice a second and stops it (again in the background). The devices
-stay the app's (``own_devices=False``): they keep streaming to the views after a stop.
+Recording is ``sessions.record``, the same procedure as `capture record`: the panel fills a
+``RecordRequest`` and records the app's devices as borrowed devices (they keep streaming to the
+views after a stop), so a lost glove reconnects and the file holds the same things as from the
+command line. The recorder runs its own device-pump and writer threads; the GUI only starts it
+(in a background task), polls its non-blocking ``status()`` twice a second and stops it (again
+in the background).
 """
 from __future__ import annotations
 
@@ -13,6 +15,8 @@ import re
 from pathlib import Path
 
 from PySide6 import QtCore, QtWidgets
+
+from sessions.record import RecordDevices, RecordRequest, Recording
 
 from .workers import run_in_background
 
@@ -43,7 +47,7 @@ class RecordingPanel(QtWidgets.QGroupBox):
         super().__init__("Recording")
         self.window = window
         self.hub = window.hub
-        self.recorder = None
+        self.recorder = None            # the running sessions.record.Recording
         self.last_path: Path | None = None
         self.last_status = None
         self._busy = False
@@ -151,24 +155,16 @@ class RecordingPanel(QtWidgets.QGroupBox):
         path = session_path(self.folder.text().strip() or ".", self.name.text() or default_session_name())
         meta = self.metadata()
         calib = getattr(self.window, "calibration", None)
-        configs = {}
-        for n, dev in (("glove", glove), ("camera", camera)):
-            if dev is not None and getattr(dev, "config", None) is not None:
-                configs[n] = dev.config
+        # The request names what is recorded as the devices panel spelled it.
+        glove_spec = None if glove is None else (self.hub.glove_spec or str(glove))
+        camera_spec = None if camera is None else (self.hub.camera_spec or str(camera))
         self._busy = True
         self._update_buttons()
 
         def work(task):
-            from sessions.recorder import Recorder
-
-            rec = Recorder(path, glove=glove, camera=camera, metadata=meta, calibration=calib,
-                           device_configs=configs, own_devices=False)
-            # Frames queued before the press belong to no recording.
-            for dev in (glove, camera):
-                if dev is not None:
-                    dev.read_available()
-            rec.start()
-            return rec
+            req = RecordRequest(out=path, glove=glove_spec, camera=camera_spec, metadata=meta,
+                                calibration=calib)
+            return Recording(req, RecordDevices.borrowed(glove, camera)).start()
 
         def done(rec):
             self._busy = False

@@ -12,13 +12,17 @@ i.e. what a live view would have shown at that moment.
 """
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 from PySide6 import QtCore, QtWidgets
 
 from drivers.errors import first_line
+from recon.hand import builtin_faces
+from sessions.reader import Session
 
 from .workers import FrameSource, ViewFrame, run_in_background
 
@@ -29,8 +33,6 @@ SESSION_GLOBS = ("*.h5", "*.hdf5", "*.h5.partial")
 def list_sessions(folder: str | Path) -> list[dict]:
     """Summary of each session file in ``folder`` (newest first). Unreadable files are listed
     with an ``error`` entry instead of a summary."""
-    from sessions.reader import Session
-
     folder = Path(folder)
     if not folder.is_dir():
         return []
@@ -143,60 +145,53 @@ class PlaybackSource(FrameSource):
         self.session.close()
 
 
-def session_meshes(session):
-    """A function camera_index -> {"hand": (V, F), "object": (V, F)} when the session holds
-    reconstruction results or imported ground truth with meshes, else None.
+MeshFn = Callable[[int], dict]
+"""camera index -> {name: (vertices (V, 3) float32, faces (F, 3) int32)} for the 3-D view."""
 
-    Looked up (first found wins), per frame arrays (T, V, 3) plus faces (F, 3):
-    ``recon/hand_vertices`` + ``recon/hand_faces``, ``recon/object_vertices`` + ``recon/object_faces``,
-    and the same names under ``hot/`` (imported HOT ground truth)."""
-    f = getattr(session, "f", None)
-    if f is None:
+
+def ground_truth_meshes(session) -> MeshFn | None:
+    """Meshes of an imported HOT sequence's ground truth (``Session.ground_truth_meshes``): the
+    object mesh, and the hand skin when the stored hand vertices are the built-in model's
+    (simulator output; HOT stores no hand faces, so another hand model's vertices are not
+    drawn). None when the session holds no ground truth."""
+    if not session.has_ground_truth:
         return None
-    found = {}
-    for group in ("recon", "hot"):
-        if group not in f:
-            continue
-        g = f[group]
-        for name in ("hand", "object"):
-            if name in found:
-                continue
-            v, fc = f"{name}_vertices", f"{name}_faces"
-            if v in g and fc in g:
-                found[name] = (g[v], g[fc])
-    if not found:
-        return _hot_meshes(session) if "hot" in f else None
-    faces = {k: np.asarray(fc[()]) for k, (_, fc) in found.items()}
+    hand_faces = np.asarray(builtin_faces(), np.int32)
+    n_hand = int(hand_faces.max()) + 1
 
     def meshes(ci: int) -> dict:
         out = {}
-        for k, (v, _) in found.items():
-            verts = v[min(ci, v.shape[0] - 1)] if v.ndim == 3 else v[()]
-            fc = faces[k]
-            if fc.ndim == 3:
-                fc = fc[min(ci, fc.shape[0] - 1)]
-            out[k] = (np.asarray(verts, np.float32), np.asarray(fc, np.int32))
+        for name, (v, f) in session.ground_truth_meshes(ci).items():
+            if name == "hand" and f is None:
+                if v.shape[0] != n_hand:
+                    continue
+                f = hand_faces
+            out[name] = (np.asarray(v, np.float32), np.asarray(f, np.int32))
         return out
 
     return meshes
 
 
-def _hot_meshes(session):
-    """Meshes from imported HOT ground truth: the object mesh (points_obj + faces) and, when the
-    hand vertices are the built-in model's (simulator output), the hand skin."""
-    from recon.hand import builtin_faces
-    from sessions.hot_io import ground_truth
+MESH_SOURCES: tuple[Callable[[object], MeshFn | None], ...] = (ground_truth_meshes,)
+"""Where playback finds meshes, in order of preference: each takes an open session and returns
+a ``MeshFn`` or None. Reconstruction results (a later issue) add their source in front."""
 
-    hand_faces = np.asarray(builtin_faces(), np.int32)
+
+def session_meshes(session) -> MeshFn | None:
+    """A function camera index -> {"hand": (V, F), "object": (V, F)} combining every source in
+    ``MESH_SOURCES`` (per mesh name the first source that has it wins), or None when no source
+    has meshes for this session."""
+    fns = [fn for fn in (src(session) for src in MESH_SOURCES) if fn is not None]
+    if not fns:
+        return None
+    if len(fns) == 1:
+        return fns[0]
 
     def meshes(ci: int) -> dict:
-        gt = ground_truth(session, ci)
-        out = {}
-        if "points_obj" in gt and "faces" in gt:
-            out["object"] = (np.asarray(gt["points_obj"], np.float32), np.asarray(gt["faces"], np.int32))
-        hand = gt.get("pc_hand")
-        if hand is not None and hand.shape[0] == int(hand_faces.max()) + 1:
-            out["hand"] = (np.asarray(hand, np.float32), hand_faces)
+        out: dict = {}
+        for fn in fns:
+            for name, mesh in fn(ci).items():
+                out.setdefault(name, mesh)
         return out
 
     return meshes
@@ -255,8 +250,6 @@ class PlaybackBar(QtWidgets.QWidget):
 
     def open(self, path: str, on_open) -> None:
         def work(task):
-            from sessions.reader import Session
-
             s = Session(path)
             try:
                 return PlaybackSource(s)
@@ -432,8 +425,6 @@ class SessionBrowser(QtWidgets.QWidget):
         if item is None:
             self.details.setPlainText("")
             return
-        import json
-
         d = item.data(0, QtCore.Qt.ItemDataRole.UserRole)
         self.details.setPlainText(json.dumps(d, indent=1, default=str))
 

@@ -13,6 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers.glove_layout import default_layout
+
+from ..geometry import MeshQuery, project_to_triangles
 from .limits import limit_frames
 from .mesh import HandImplicit, build_skin
 from .skeleton import FINGER_JOINTS, N_JOINTS, TIP_NAMES, fit_skeleton
@@ -34,14 +37,12 @@ def closest_on_mesh(verts: np.ndarray, faces: np.ndarray, pts: np.ndarray
                     ) -> tuple[np.ndarray, np.ndarray]:
     """Nearest triangle id and barycentric weights (w0, w1, w2) of points on a mesh; the
     weights are recomputed in float64 by exact projection onto the chosen triangle."""
-    from ..geometry import MeshQuery, project_to_triangles
     tri = MeshQuery(verts, faces).closest(pts)["tri"]
     return tri, project_to_triangles(pts, verts[faces[tri]])
 
 
 def build_template(layout=None, h_mm: float = 4.5) -> dict[str, np.ndarray]:
     """All arrays of the right-hand template (metres)."""
-    from drivers.glove_layout import default_layout
     lay = layout or default_layout()
     sk = fit_skeleton(lay.positions, lay.region, lay.region_names)
     palm = np.array([n.startswith("palm") for n in lay.region_names])[lay.region]

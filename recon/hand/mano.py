@@ -28,7 +28,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .skeleton import N_JOINTS, TIP_VERTEX_IDS_MANO
+from drivers.glove_layout import default_layout
+
+from ..geometry import mesh_volume
+from . import MANOUnavailable
+from .build import REGION_LABEL_MAX_MM, closest_on_mesh
+from .limits import limit_frames
+from .skeleton import N_JOINTS, TIP_VERTEX_IDS_MANO, fit_skeleton
 
 REQUIRED = ("v_template", "shapedirs", "posedirs", "J_regressor", "weights", "f")
 
@@ -119,7 +125,6 @@ def read_mano_file(path: str | Path) -> dict[str, np.ndarray]:
 
 
 def find_mano_file(mano_dir: Path, side: str) -> Path:
-    from . import MANOUnavailable
     names = [f"MANO_{side.upper()}.pkl", f"MANO_{side.upper()}.npz",
              f"mano/MANO_{side.upper()}.pkl", f"models/MANO_{side.upper()}.pkl"]
     for n in names:
@@ -158,12 +163,6 @@ def _close_hole(faces: np.ndarray, n_verts: int) -> tuple[np.ndarray, np.ndarray
 def mano_to_arrays(d: dict[str, np.ndarray], side: str = "right"
                    ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """MANO arrays -> the HandModel template (wrist at origin, closed mesh, taxel binding)."""
-    from drivers.glove_layout import default_layout
-
-    from .build import REGION_LABEL_MAX_MM, closest_on_mesh
-    from .limits import limit_frames
-    from .skeleton import fit_skeleton
-
     v = np.asarray(d["v_template"], dtype=np.float64)
     sd = np.asarray(d["shapedirs"], dtype=np.float64)[:, :, :10]
     pd = np.asarray(d["posedirs"], dtype=np.float64)
@@ -182,7 +181,6 @@ def mano_to_arrays(d: dict[str, np.ndarray], side: str = "right"
     W = np.concatenate([W] + [W[r].mean(0, keepdims=True) for r in rims])
     Jr = np.concatenate([Jr, np.zeros((N_JOINTS, len(rims)))], 1)
     f = np.concatenate([f, cap])
-    from ..geometry import mesh_volume
     if mesh_volume(v, f) < 0:        # e.g. a mirrored (left) model with the right's winding
         f = f[:, [0, 2, 1]]
     J = Jr @ v

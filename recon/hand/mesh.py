@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..geometry import is_closed_manifold
 from .skeleton import TAXEL_OFFSET_MM, FingerFit, RestSkeleton
 
 _PALM_ROUND_MM = 7.0
@@ -203,7 +204,6 @@ def surface_nets(values: np.ndarray, origin: np.ndarray, h: float
 
 
 def _is_closed_manifold(faces: np.ndarray, n_verts: int) -> bool:
-    from ..geometry import is_closed_manifold
     return is_closed_manifold(faces)
 
 

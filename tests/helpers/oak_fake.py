@@ -518,3 +518,31 @@ def make_fake_dai(world: World) -> types.ModuleType:
     dai.CalibrationHandler = CalibrationHandler
     dai.ImgTransformation = ImgTransformation
     return dai
+
+
+def unplug_cycle(hw: "FakeHardware", stop: threading.Event, unplug_s: float = 1.0,
+                 replug_s: float = 1.6, emitted: list | None = None) -> threading.Thread:
+    """A thread (not started) that emits 30 fps from ``hw`` while it is plugged in, unplugs it
+    ``unplug_s`` seconds after the thread starts and plugs it back at ``replug_s``, until ``stop``
+    is set. What ``hw.emit`` returns is appended to ``emitted`` when given."""
+    def hardware() -> None:
+        t0 = time.monotonic()
+        unplugged = replugged = False
+        while not stop.is_set():
+            t = time.monotonic() - t0
+            if not unplugged and t > unplug_s:
+                hw.unplug()
+                unplugged = True
+            if unplugged and not replugged and t > replug_s:
+                hw.plug()
+                replugged = True
+            if hw.streaming:
+                try:
+                    out = hw.emit(1)
+                    if emitted is not None:
+                        emitted.extend(out)
+                except RuntimeError:
+                    pass
+            time.sleep(1 / 30)
+
+    return threading.Thread(target=hardware, daemon=True)
