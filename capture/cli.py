@@ -16,6 +16,7 @@ import sys
 from drivers.errors import first_line
 
 from . import commands as _commands_pkg
+from .args import OneLineParser
 
 EPILOG = """\
 examples:
@@ -57,7 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
         ver = version("vitam-capture")
     except PackageNotFoundError:
         ver = "unknown"
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="capture",
         description="Record and reconstruct visual-tactile hand-object interaction "
                     "(ViTaM glove + depth camera, ViTaM-D reconstruction).",

@@ -16,11 +16,12 @@ from sessions import FORMAT_VERSION, Session
 
 
 def assert_usage_error(proc) -> None:
-    """argparse's own errors: exit 2, usage then one 'error:' line, no traceback."""
+    """Usage errors: exit 2, one 'capture CMD: error: ...' line pointing at --help, no traceback."""
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert "Traceback" not in proc.stderr
-    assert proc.stderr.strip().splitlines()[-1].startswith("capture ")
-    assert "error:" in proc.stderr.strip().splitlines()[-1]
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("capture ") and "error:" in lines[0] and "--help" in lines[0]
 
 
 @pytest.fixture(scope="module")
