@@ -20,8 +20,11 @@ def run(tmp_path_factory):
     from recon.sim.generate import SimConfig, generate
 
     out = tmp_path_factory.mktemp("hotsim")
+    # the ideal sensor: these tests use the forces as a contact indicator (forces only near
+    # the object, none after release); the realistic sensor is tested in test_sim_sensor.py
     cfg = SimConfig(categories=("box", "sponge", "plasticine"), sequences=3, frames=12, seed=7,
-                    width=160, height=100, occupancy_points=4000, protocol="full")
+                    width=160, height=100, occupancy_points=4000, protocol="full",
+                    sensor="ideal")
     res = generate(out, cfg, workers=1)
     return out, cfg, res
 
@@ -304,7 +307,7 @@ def test_hot_protocol_grasps_early_and_holds_to_the_end(hand):
     for protocol in ("hot", "full"):
         plan, frames = simulate_sequence(obj, rig, np.random.default_rng([11, 2, 0]), 50,
                                          protocol=protocol)
-        touching = np.array([f.force.sum() > 0 for f in frames])
+        touching = np.array([f.force_gt.sum() > 0 for f in frames])    # true contact
         seen[protocol] = (plan, [f.phase for f in frames], touching)
     plan, phases, touching = seen["hot"]
     assert "release" not in phases and phases[0] == "approach" and phases[-1] == "hold"

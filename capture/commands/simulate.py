@@ -15,6 +15,7 @@ examples:
   capture simulate --out data/hot-sim --sequences 100 --frames 60 --workers 2
   capture simulate --out /tmp/t --categories sponge,plasticine --sequences 4 --frames 50
   capture simulate --out /tmp/fast --sequences 20 --no-depth --occupancy-points 0
+  capture simulate --out /tmp/oracle --sequences 4 --sensor ideal
 """
 
 
@@ -46,6 +47,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--protocol", choices=("hot", "full"), default="hot",
                    help="phase layout: 'hot' = the HOT dataset's (short approach, grasp, squeeze, "
                         "hold; no release; default), 'full' = also a long approach and a release")
+    p.add_argument("--sensor", default="realistic",
+                   help="tactile sensor model: 'realistic' (glove misregistration, crosstalk, "
+                        "noise floor, faults, saturation, hysteresis, drift, lag, read through "
+                        "the calibration; fitted to the real HOT sample; default) or 'ideal' "
+                        "(the original near-oracle, for tests); docs/simulator.md")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -71,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
         cfg = SimConfig(categories=args.categories, sequences=args.sequences, frames=args.frames,
                         seed=args.seed, views=args.views, depth=not args.no_depth, width=w,
                         height=h, occupancy_points=args.occupancy_points,
-                        protocol=args.protocol)
+                        protocol=args.protocol, sensor=args.sensor)
     except ValueError as e:
         raise CommandError(str(e)) from None
     from tqdm import tqdm

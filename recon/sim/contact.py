@@ -75,8 +75,8 @@ def overlaps(q: MeshQuery, hand_vertices: np.ndarray, radii: np.ndarray) -> Cont
 
 
 def taxel_pressures(state: ObjectState, q_ref: MeshQuery, hand_vertices: np.ndarray,
-                    anchors: np.ndarray, radii: np.ndarray, q_now: MeshQuery | None = None
-                    ) -> np.ndarray:
+                    anchors: np.ndarray, radii: np.ndarray, q_now: MeshQuery | None = None,
+                    extra_margin: float | np.ndarray = 0.0) -> np.ndarray:
     """Contact pressure (Pa) at each taxel (T,).
 
     Each taxel's patch is its anchor hand vertices (T, k) at the skin under it; the patch's
@@ -84,18 +84,20 @@ def taxel_pressures(state: ObjectState, q_ref: MeshQuery, hand_vertices: np.ndar
     its anchors (plus the skin margin), and the pressure the Hertz pressure of skin against the
     object material at u. With ``q_now`` (the deformed surface of this frame), only patches
     whose skin is within the margin (+ 0.5 mm) of the deformed surface press: a dent pulls the
-    surface away from the skin around a deep contact.
+    surface away from the skin around a deep contact. ``extra_margin`` (m, scalar or (T,)) adds to
+    the skin margin: the glove's thickness, whose sensing layer touches before the skin does.
     """
+    margin = SKIN_MARGIN_M + extra_margin
     uniq, inv = np.unique(anchors, return_inverse=True)
     inv = inv.reshape(anchors.shape)
     V = hand_vertices[uniq]
     d = q_ref.depth(V, outside=True)
-    u = np.maximum(d[inv].max(1) + SKIN_MARGIN_M, 0.0)
+    u = np.maximum(d[inv].max(1) + margin, 0.0)
     if q_ref.depth(hand_vertices).max() <= 0:
         u[:] = 0.0            # no contact anywhere: nothing to conform to
     if q_now is not None and u.any():
         dn = q_now.depth(V, outside=True)
-        u[dn[inv].max(1) < -(SKIN_MARGIN_M + 5e-4)] = 0.0
+        u[dn[inv].max(1) < -(margin + 5e-4)] = 0.0
     R = radii[anchors[:, 0]]
     return hertz_pressure(u, contact_modulus(state.obj.material), R)
 

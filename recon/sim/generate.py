@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .objects import CATEGORIES, make_object, sample_surface
+from .sensor import SENSORS, SensorConfig
 
 PC_PLY_POINTS = 10000
 
@@ -34,9 +35,17 @@ class SimConfig:
     objects_per_category: int = 5
     hand: str = "vitam-hand"
     protocol: str = "hot"           # phase layout (recon.sim.grasp.PROTOCOLS)
+    sensor: SensorConfig | str = "realistic"   # tactile sensor model (recon.sim.sensor)
 
     def __post_init__(self) -> None:
         from .grasp import PROTOCOLS
+
+        if isinstance(self.sensor, str):
+            self.sensor = SensorConfig(model=self.sensor)
+        elif isinstance(self.sensor, dict):      # from a stored sim.json
+            self.sensor = SensorConfig(**self.sensor)
+        if not isinstance(self.sensor, SensorConfig):
+            raise ValueError(f"sensor must be one of {', '.join(SENSORS)} or a SensorConfig")
 
         if self.protocol not in PROTOCOLS:
             raise ValueError(f"--protocol must be one of {', '.join(PROTOCOLS)}, got "
@@ -123,7 +132,8 @@ def run_job(job: Job, cfg: SimConfig, out: Path, rig=None) -> dict:
     rig = rig or get_rig(cfg.hand)
     obj, pc_ply = object_for(cfg, job.category, job.obj_index)
     rng = np.random.default_rng([cfg.seed, 2, job.index])
-    plan, frames = simulate_sequence(obj, rig, rng, cfg.frames, protocol=cfg.protocol)
+    plan, frames = simulate_sequence(obj, rig, rng, cfg.frames, protocol=cfg.protocol,
+                                     sensor=cfg.sensor)
     t_sim = time.perf_counter() - t0
     c, s = normalisation(pc_ply)
     lay = default_layout()
@@ -175,7 +185,9 @@ def run_job(job: Job, cfg: SimConfig, out: Path, rig=None) -> dict:
                 occ_p, distance_upper_bound=0.003 / s)
             contact = np.isfinite(dd).astype(np.float64)
         rows = world_params_to_hot(f.pose, f.trans)
-        raw = raw_counts(force, frng)
+        # realistic: the sensor made the raw counts and read `force` back from them; ideal: raw
+        # counts are made from `force` (the original order of random draws)
+        raw = f.force_raw if f.force_raw is not None else raw_counts(force, frng)
         for v, cm in enumerate(cams):
             tb = time.perf_counter()
             if cfg.depth:

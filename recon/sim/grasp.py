@@ -71,7 +71,8 @@ class HandRig:
         self._find_axes()
         from scipy.spatial import cKDTree
 
-        _, self.anchors = cKDTree(self.rest_vertices).query(self.rest_taxels, k=anchors_k)
+        self.tree = cKDTree(self.rest_vertices)
+        _, self.anchors = self.tree.query(self.rest_taxels, k=anchors_k)
         self.anchors = np.asarray(self.anchors).reshape(len(self.rest_taxels), -1)
         from drivers.glove_layout import default_layout
 

@@ -2,10 +2,17 @@
 
 Everything here is in the object frame (metres) until ``FrameGT``: its world-frame arrays add the
 rigid lift of hand and object (world = object frame + (0, 0, lift)). The force model:
-taxel pressure p (Pa, Hertz, contact.taxel_pressures) -> HOT normalised pressure p / 17 MPa ->
-sensor model (5 % multiplicative noise, 2e-4 detection threshold) -> ``force``; calibration force
-units = HOT units x ``FORCE_SCALE`` -> inverse block calibration -> raw ADC counts with
-+-1.5 count Gaussian ADC noise -> ``force_raw``.
+taxel pressure p (Pa, Hertz, contact.taxel_pressures, at the skin patch each taxel really sits
+on) -> HOT normalised pressure p / 17 MPa (``force_gt``) -> the tactile sensor model
+(``sensor.SensorConfig``):
+
+- ``realistic`` (default): misregistered glove, fabric thickness, gain, hysteresis, lag,
+  row/column crosstalk, drift, noise floor, saturation, dead/stuck taxels, then calibration
+  force units = HOT units x ``FORCE_SCALE`` -> inverse block calibration -> raw ADC counts with
+  ADC noise (``force_raw``) -> back through the calibration -> ``force`` (recon.sim.sensor).
+- ``ideal``: 5 % multiplicative noise, 2e-4 detection threshold -> ``force``; ``force_raw`` is
+  made from it afterwards (``raw_counts``, +-1.5 count ADC noise). The original model, kept bit
+  for bit for tests.
 """
 from __future__ import annotations
 
@@ -18,6 +25,7 @@ from .deform import ObjectState, contact_modulus, hertz_depth, object_share
 from .grasp import FINGERS, GraspPlan, HandRig, _ease, axis_angle_to_matrix, grasp_rotation, \
     make_plan, matrix_to_axis_angle
 from .objects import SimObject
+from .sensor import SensorConfig
 
 FORCE_SCALE = 1.0e3
 """Calibration force units per HOT normalised-pressure unit: HOT 0.015 -> 15 units, just below
@@ -44,6 +52,7 @@ class FrameGT:
     force: np.ndarray           # (456,) HOT units, with the sensor model
     penetration: float          # max GT hand-vertex depth inside the object (m)
     phase: str
+    force_raw: np.ndarray | None = None   # (24, 48) uint16 ADC counts (realistic sensor only)
 
 
 class HandSolver:
@@ -151,12 +160,29 @@ class HandSolver:
 
 
 def simulate_sequence(obj: SimObject, rig: HandRig, rng: np.random.Generator, n_frames: int,
-                      plan: GraspPlan | None = None, protocol: str = "hot"
+                      plan: GraspPlan | None = None, protocol: str = "hot",
+                      sensor: SensorConfig = SensorConfig()
                       ) -> tuple[GraspPlan, list[FrameGT]]:
     """Simulate one grasp of ``obj``. Returns the plan and the per-frame ground truth.
 
-    ``protocol``: the phase layout of a drawn plan (recon.sim.grasp.PROTOCOLS)."""
+    ``protocol``: the phase layout of a drawn plan (recon.sim.grasp.PROTOCOLS); ``sensor``: the
+    tactile sensor model (``recon.sim.sensor``; ``IDEAL`` = the original output bit for bit)."""
     plan = plan or make_plan(obj, rng, n_frames, protocol)
+    anchors, margin, glove = rig.anchors, 0.0, None
+    if not sensor.ideal:
+        # the glove of this sequence: drawn after the plan, so the grasp is the same for every
+        # sensor model with the same rng
+        from drivers.glove_layout import default_layout
+
+        from . import sensor as S
+
+        lay = default_layout()
+        groups = S.region_groups(lay)
+        glove = S.draw_glove(sensor, rng, lay.n_taxels)
+        where = S.misregister(rig.rest_taxels, groups, glove.offsets, glove.twists)
+        anchors = S.skin_anchors(rig.rest_vertices, where, rig.anchors.shape[1], rig.tree)
+        glove.extra["rest_positions"] = where
+        margin = S.standoff(sensor, groups)
     state = ObjectState(obj)
     solver = HandSolver(rig, plan, state)
     d = plan.approach_dir
@@ -230,16 +256,28 @@ def simulate_sequence(obj: SimObject, rig: HandRig, rng: np.random.Generator, n_
             if phase == "hold":
                 held = (R, trans, s)
         q_now = C.MeshQuery(state.vertices, faces) if state.deformable else q
-        pressure = C.taxel_pressures(state, q, V, rig.anchors, rig.radii, q_now)
+        pressure = C.taxel_pressures(state, q, V, anchors, rig.radii, q_now, extra_margin=margin)
         hot = pressure / C.HOT_PRESSURE_REF_PA
-        meas = hot * (1.0 + FORCE_NOISE * rng.normal(size=hot.shape))
-        meas = np.where(meas > FORCE_THRESHOLD, meas, 0.0)
+        if sensor.ideal:
+            meas = hot * (1.0 + FORCE_NOISE * rng.normal(size=hot.shape))
+            meas = np.where(meas > FORCE_THRESHOLD, meas, 0.0)
+        else:
+            meas = None        # the realistic sensor sees the whole sequence (lag, hysteresis)
         lift_v = np.array([0.0, 0.0, lift])
         frames.append(FrameGT(
             pose=solver.pose(R, s), trans=trans + lift_v, hand_vertices=V + lift_v,
             joints=out["joints"] + lift_v, taxels=out["taxels"] + lift_v,
             obj_vertices=state.vertices + lift_v, obj_translation=lift_v, pressure=pressure,
             force_gt=hot, force=meas, penetration=pen, phase=phase))
+    if glove is not None:
+        from drivers.glove_layout import default_layout
+
+        from .sensor import measure
+
+        force, raw = measure(np.stack([f.force_gt for f in frames]), glove, sensor, rng,
+                             default_layout(), scale=FORCE_SCALE)
+        for f, fo, r in zip(frames, force, raw):
+            f.force, f.force_raw = fo, r
     return plan, frames
 
 

@@ -19,9 +19,12 @@ from drivers.glove_layout import default_layout
 from drivers.hot import write_frame, write_splits
 
 EXTRA_POINTCLOUD_KEYS = {
-    "force_raw": "(24,48) uint16 raw ADC counts of `force` through the inverse default "
-                 "calibration (calibration force = HOT units x 1e3) with ADC noise",
-    "force_gt": "(24,48) float64 noise-free HOT normalised pressure",
+    "force_raw": "(24,48) uint16 raw ADC counts through the inverse default calibration "
+                 "(calibration force = HOT units x 1e3) with ADC noise; realistic sensor: "
+                 "`force` is read back from it (recon.sim.sensor.from_raw), ideal: made from "
+                 "`force`",
+    "force_gt": "(24,48) float64 noise-free HOT normalised pressure at the skin patch each "
+                "taxel really sits on (before the sensor model)",
     "camera_K": "(3,3) float64 pinhole intrinsics, pixels",
     "camera_size": "(2,) int32 image width, height",
     "camera_T_cw": "(4,4) float64 world -> camera extrinsics, metres (world = the frame of "
