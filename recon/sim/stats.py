@@ -229,7 +229,10 @@ def compare(real: dict[str, float], sim: dict[str, float]) -> list[dict]:
     rows = []
     for k in names:
         r, s = real.get(k, float("nan")), sim.get(k, float("nan"))
-        ratio = s / r if np.isfinite(r) and r != 0 and np.isfinite(s) else float("nan")
+        if np.isfinite(r) and np.isfinite(s) and r == s:
+            ratio = 1.0                      # also 0 / 0: the same (e.g. none below 2e-4)
+        else:
+            ratio = s / r if np.isfinite(r) and r != 0 and np.isfinite(s) else float("nan")
         tgt = k in TARGETS
         rows.append({"name": k, "description": DESCRIPTIONS[k], "sim": s, "real": r,
                      "ratio": ratio, "target": tgt,
@@ -250,3 +253,23 @@ def format_table(rows: list[dict]) -> str:
         lines.append(f"| {'* ' if r['target'] else ''}{r['description']} | {num(r['sim'])} | "
                      f"{num(r['real'])} | {num(r['ratio'])} | {mark} |")
     return "\n".join(lines)
+
+
+def sim_stats(real_root: str | Path, sim_root: str | Path, cfg: StatsConfig = StatsConfig(),
+              progress=None) -> dict:
+    """Statistics of a real and a simulated HOT directory side by side (``capture sim-stats``).
+    ``progress(which, n_done, n_total)`` with which = "real" | "sim". Returns {"real": stats,
+    "sim": stats, "rows": compare(...), "targets_met": bool, "config": cfg fields}."""
+    from dataclasses import asdict
+
+    for name, root in (("--real", real_root), ("--sim", sim_root)):
+        if not Path(root).is_dir():
+            from drivers.errors import HotFormatError
+
+            raise HotFormatError(f"{name} {root} is not a directory")
+    cb = (lambda which: (lambda i, n: progress(which, i, n))) if progress else (lambda which: None)
+    real = dataset_stats(real_root, cfg, cb("real"))
+    sim = dataset_stats(sim_root, cfg, cb("sim"))
+    rows = compare(real, sim)
+    return {"real": real, "sim": sim, "rows": rows,
+            "targets_met": all(r["ok"] for r in rows if r["target"]), "config": asdict(cfg)}

@@ -1,0 +1,72 @@
+"""capture sim-stats: realism statistics of a simulated HOT directory against a real one."""
+from __future__ import annotations
+
+import argparse
+
+NAME = "sim-stats"
+HELP = "compare a simulated HOT directory's tactile/depth statistics with a real one"
+DESCRIPTION = """\
+Realism statistics of a real HOT directory and a simulated one (e.g. from 'capture simulate'),
+side by side with the ratio sim / real: where active taxels lie relative to the object, how
+many regions with force touch it, force magnitudes and their quantiles, active taxels per
+frame, contact duration, and the depth cloud's distance to the GT surfaces (recon/sim/stats.py,
+docs/simulator.md). Statistics marked * are issue 15's table; the realistic sensor is fitted
+to have each within +-25 % of the real sample's (ratio 0.75-1.33).
+
+examples:
+  capture sim-stats --real ../shared/hot_sample --sim data/hot-sim
+  capture sim-stats --real ../shared/hot_sample --sim data/hot-sim --max-frames 400 --json
+"""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--real", required=True, metavar="DIR", help="real HOT root or DepthNNN dir")
+    p.add_argument("--sim", required=True, metavar="DIR", help="simulated HOT root or DepthNNN dir")
+    p.add_argument("--max-frames", type=int, default=0, metavar="N",
+                   help="read at most N frames of each directory, spread evenly (default: all)")
+    p.add_argument("--cloud-points", type=int, default=4000, metavar="N",
+                   help="depth points per frame for the cloud distance (default 4000; 0 = skip)")
+    p.add_argument("--json", action="store_true", help="emit one JSON object")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    import math
+
+    from capture.cli import CommandError
+    from recon.sim.stats import StatsConfig, format_table, sim_stats
+
+    try:
+        cfg = StatsConfig(cloud_points=args.cloud_points, max_frames=args.max_frames)
+    except ValueError as e:
+        raise CommandError(str(e)) from None
+    from tqdm import tqdm
+
+    bars = {}
+
+    def progress(which, i, n):
+        if which not in bars:
+            for b in bars.values():
+                b.close()
+            bars[which] = tqdm(total=n, unit="frame", desc=which, disable=args.quiet or args.json)
+        bars[which].update(1)
+
+    try:
+        res = sim_stats(args.real, args.sim, cfg, progress)
+    finally:
+        for b in bars.values():
+            b.close()
+    if args.json:
+        clean = lambda x: None if isinstance(x, float) and not math.isfinite(x) else x  # noqa: E731
+        doc = {"real": {k: clean(v) for k, v in res["real"].items()},
+               "sim": {k: clean(v) for k, v in res["sim"].items()},
+               "rows": [{k: clean(v) for k, v in r.items()} for r in res["rows"]],
+               "targets_met": res["targets_met"], "config": res["config"]}
+        print(json.dumps(doc, indent=1))
+    else:
+        print(format_table(res["rows"]))
+        n_ok = sum(1 for r in res["rows"] if r["target"] and r["ok"])
+        n_t = sum(1 for r in res["rows"] if r["target"])
+        print(f"\n* issue 15's table: {n_ok}/{n_t} within +-25 % of the real data")
+    return 0

@@ -1,0 +1,84 @@
+"""capture sim-stats (recon/sim/stats.py): the statistics of a real and a simulated HOT
+directory side by side, and the realistic sensor's fit to the real sample (issue 15)."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from helpers import assert_one_line_error, run_capture
+from recon.sim.stats import TARGETS, StatsConfig, compare, dataset_stats, summarise
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    from recon.sim.generate import SimConfig, generate
+
+    out = tmp_path_factory.mktemp("simstats")
+    generate(out / "ideal", SimConfig(categories=("bottle", "sponge"), sequences=2, frames=10,
+                                      seed=4, width=96, height=60, occupancy_points=0,
+                                      sensor="ideal"))
+    return out
+
+
+def test_summarise_on_hand_made_pools():
+    pooled = {"dist": np.array([0.001, 0.002, 0.003, 0.010]),
+              "force": np.array([1e-4, 5e-4, 1e-3, 3e-3]),
+              "region_force": np.array([2e-4, 4e-4, 6e-4]),
+              "region_contact": np.array([True, False, True, True]),
+              "n_active": np.array([3, 1]), "n_regions": np.array([2, 1]),
+              "cloud": np.array([0.0005, 0.0015]), "runs": np.array([1.0, 3.0]),
+              "n_frames": 4, "n_force_frames": 2}
+    s = summarise(pooled)
+    assert s["regions_in_contact"] == 0.75
+    assert s["active_dist_median_mm"] == pytest.approx(2.5)
+    assert s["region_force_median"] == pytest.approx(4e-4)
+    assert s["active_below_2e-4"] == 0.25
+    assert s["active_per_frame"] == 2 and s["frames_with_force"] == 0.5
+    assert s["contact_duration"] == 2.0 and s["cloud_dist_median_mm"] == pytest.approx(1.0)
+    rows = compare(s, {**s, "regions_in_contact": 0.5})
+    assert [r["name"] for r in rows[:len(TARGETS)]] == list(TARGETS)
+    by = {r["name"]: r for r in rows}
+    assert by["regions_in_contact"]["ratio"] == pytest.approx(0.5 / 0.75)     # sim / real
+    assert by["regions_in_contact"]["ok"] is False and by["active_below_2e-4"]["ok"] is True
+    assert by["force_median"]["ok"] is None
+
+
+def test_ideal_simulation_is_the_near_oracle_of_the_issue(tiny):
+    """The old sensor: every region with force touches the object, taxels on the surface,
+    nothing below 2e-4 (issue 15's 'simulator now' column)."""
+    s = dataset_stats(tiny / "ideal", StatsConfig(cloud_points=500))
+    assert s["regions_in_contact"] > 0.9
+    assert s["active_dist_median_mm"] < 1.5
+    assert s["active_below_2e-4"] == 0
+    # 96 px wide: fx ~66 px, so the stereo noise is ~7x that of the default 640 px camera
+    assert 0 < s["cloud_dist_median_mm"] < 5.0
+
+
+def test_cli_same_directory_gives_ratio_one(tiny):
+    r = run_capture("sim-stats", "--real", tiny / "ideal", "--sim", tiny / "ideal", "--json",
+                    "--cloud-points", "300", timeout=240)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["targets_met"] is True
+    for row in doc["rows"]:
+        if row["real"] not in (None, 0):
+            assert row["ratio"] == pytest.approx(1.0), row
+    t = run_capture("sim-stats", "--real", tiny / "ideal", "--sim", tiny / "ideal",
+                    "--cloud-points", "0", timeout=240)
+    assert t.returncode == 0 and "| statistic | sim | real | ratio |" in t.stdout
+    assert "5/5 within" in t.stdout
+    assert "frame" in t.stderr                     # the progress bar
+
+
+@pytest.mark.parametrize("args, msg", [
+    (["--real", "/nonexistent/hot", "--sim", "."], "--real"),
+    (["--real", ".", "--sim", "/nonexistent/sim"], "--sim"),
+    (["--real", "docs", "--sim", "docs"], "no HOT sequences"),
+    (["--real", ".", "--sim", ".", "--cloud-points", "-1"], "cloud_points"),
+])
+def test_cli_bad_input_one_line_error(args, msg):
+    r = run_capture("sim-stats", *args, "--quiet", timeout=60)
+    assert_one_line_error(r)
+    assert msg in r.stderr
