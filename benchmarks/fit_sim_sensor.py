@@ -1,7 +1,7 @@
 """Fit the realistic tactile sensor's parameters to the real HOT sample (issue 15).
 
-Simulates a small set of sequences (all six categories, HOT protocol, 16 frames like the real
-sample's frames 1-16, no depth), computes ``recon.sim.stats`` for it and for the real sample,
+Simulates a small set of sequences (all six categories, HOT protocol, 40 frames, no depth; their
+frames 1-16 are compared with the real sample, a sequence's frames 1-16), computes ``recon.sim.stats`` for it and for the real sample,
 and runs a coordinate search in log space over the sensor parameters that shape the compared
 statistics. The objective is the largest |log(sim / real)| over the issue's table
 (``stats.TARGETS``), plus 0.3 x the mean |log ratio| of a few other force statistics (``EXTRA``). The geometry (grasps) does
@@ -29,10 +29,14 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-FREE = ("gain", "palm_thickness_mm", "offset_mm", "twist_deg", "thickness_mm", "noise", "floor", "row_crosstalk",
+FREE = ("floor", "gain", "palm_thickness_mm", "offset_mm", "twist_deg", "thickness_mm", "noise", "floor", "row_crosstalk",
         "col_crosstalk", "hysteresis", "lag_frames")
 """Parameters the search moves; the rest (saturation, dead, ADC) are set from direct
 observations of the sample (its top readings, no reading in frame 1) and the hardware."""
+FIRST = 16
+"""The real sample is frames 1-16 of a longer sequence (approach and early grasp): the
+simulated sequences are ``--frames`` long (default 40, the training data's length) and only
+their first 16 frames are compared."""
 EXTRA = ("force_median", "force_p90", "active_per_frame", "region_force_p90")
 
 
@@ -45,12 +49,13 @@ def simulate(sensor, seed: int, sequences: int, frames: int, out: Path) -> Path:
     return out
 
 
-def evaluate(sensor, real: dict, seed: int, sequences: int, frames: int) -> tuple[float, dict]:
+def evaluate(sensor, real: dict, seed: int, sequences: int, frames: int, first: int = FIRST
+             ) -> tuple[float, dict]:
     from recon.sim.stats import StatsConfig, TARGETS, dataset_stats
 
     with tempfile.TemporaryDirectory() as d:
         simulate(sensor, seed, sequences, frames, Path(d))
-        sim = dataset_stats(d, StatsConfig(cloud_points=0))
+        sim = dataset_stats(d, StatsConfig(cloud_points=0, first_frames=first))
     err = [abs(np.log(max(sim[k], 1e-12) / real[k])) for k in TARGETS]
     extra = [abs(np.log(max(sim[k], 1e-12) / real[k])) for k in EXTRA]
     return max(err) + 0.3 * float(np.mean(extra)), sim
@@ -60,7 +65,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--real", default=str(REPO.parent / "shared" / "hot_sample"))
     ap.add_argument("--sequences", type=int, default=12)
-    ap.add_argument("--frames", type=int, default=16)
+    ap.add_argument("--first", type=int, default=FIRST, help="frames compared per sequence")
+    ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--seed", type=int, default=101)
     ap.add_argument("--check-seed", type=int, default=202)
     ap.add_argument("--rounds", type=int, default=3)
@@ -74,7 +80,7 @@ def main(argv=None) -> int:
     real = dataset_stats(args.real, StatsConfig(cloud_points=0))
     best = SensorConfig()
     t0 = time.time()
-    f_best, sim_best = evaluate(best, real, args.seed, args.sequences, args.frames)
+    f_best, sim_best = evaluate(best, real, args.seed, args.sequences, args.frames, args.first)
     print(f"start: objective {f_best:.3f} ({time.time() - t0:.0f} s per evaluation)", flush=True)
     step = args.step
     for r in range(args.rounds):
@@ -85,7 +91,7 @@ def main(argv=None) -> int:
                     cand = replace(best, **{name: val})
                 except ValueError:
                     continue
-                f, sim = evaluate(cand, real, args.seed, args.sequences, args.frames)
+                f, sim = evaluate(cand, real, args.seed, args.sequences, args.frames, args.first)
                 if f < f_best:
                     best, f_best, sim_best = cand, f, sim
                     print(f"round {r + 1}: {name} -> {val:.4g}: objective {f:.3f}", flush=True)
@@ -93,7 +99,7 @@ def main(argv=None) -> int:
         step = np.sqrt(step)
     print("\nfitted:", json.dumps({k: getattr(best, k) for k in FREE}, indent=1))
     print(f"\nfit seed {args.seed}:\n" + format_table(compare(real, sim_best)))
-    _, sim_chk = evaluate(best, real, args.check_seed, args.sequences, args.frames)
+    _, sim_chk = evaluate(best, real, args.check_seed, args.sequences, args.frames, args.first)
     print(f"\ncheck seed {args.check_seed}:\n" + format_table(compare(real, sim_chk)))
     if args.json:
         Path(args.json).write_text(json.dumps({"sensor": asdict(best), "objective": f_best,

@@ -15,7 +15,7 @@ to have each within +-25 % of the real sample's (ratio 0.75-1.33).
 
 examples:
   capture sim-stats --real ../shared/hot_sample --sim data/hot-sim
-  capture sim-stats --real ../shared/hot_sample --sim data/hot-sim --max-frames 400 --json
+  capture sim-stats --real ../shared/hot_sample --sim data/hot-sim --first-frames 16 --json
 """
 
 
@@ -24,6 +24,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sim", required=True, metavar="DIR", help="simulated HOT root or DepthNNN dir")
     p.add_argument("--max-frames", type=int, default=0, metavar="N",
                    help="read at most N frames of each directory, spread evenly (default: all)")
+    p.add_argument("--first-frames", type=int, default=0, metavar="N",
+                   help="only frames 1..N of each sequence (default: all; the real sample is "
+                        "the first 16 frames of a sequence)")
     p.add_argument("--cloud-points", type=int, default=4000, metavar="N",
                    help="depth points per frame for the cloud distance (default 4000; 0 = skip)")
     p.add_argument("--json", action="store_true", help="emit one JSON object")
@@ -38,7 +41,8 @@ def run(args: argparse.Namespace) -> int:
     from recon.sim.stats import StatsConfig, format_table, sim_stats
 
     try:
-        cfg = StatsConfig(cloud_points=args.cloud_points, max_frames=args.max_frames)
+        cfg = StatsConfig(cloud_points=args.cloud_points, max_frames=args.max_frames,
+                          first_frames=args.first_frames)
     except ValueError as e:
         raise CommandError(str(e)) from None
     from tqdm import tqdm

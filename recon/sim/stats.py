@@ -59,18 +59,21 @@ DESCRIPTIONS = {
 @dataclass(frozen=True)
 class StatsConfig:
     """Options of ``collect``: ``cloud_points`` depth points per frame for the cloud distance
-    (a random subset, 0 = skip the cloud), ``max_frames`` frames read at most (spread evenly
-    over the sequences; 0 = all), ``seed`` of the subsets."""
+    (a random subset, 0 = skip the cloud), ``first_frames`` only frames 1..N of each sequence
+    (0 = all; the real sample is a sequence's first 16 frames, approach and early grasp),
+    ``max_frames`` frames read at most (spread evenly over the sequences; 0 = all), ``seed`` of
+    the subsets."""
 
     cloud_points: int = 4000
     max_frames: int = 0
+    first_frames: int = 0
     seed: int = 0
 
     def __post_init__(self) -> None:
         if self.cloud_points < 0:
             raise ValueError("cloud_points must be >= 0")
-        if self.max_frames < 0:
-            raise ValueError("max_frames must be >= 0")
+        if self.max_frames < 0 or self.first_frames < 0:
+            raise ValueError("max_frames and first_frames must be >= 0")
 
 
 def _hand_model():
@@ -125,7 +128,8 @@ def collect(root: str | Path, cfg: StatsConfig = StatsConfig(), progress=None) -
     lay = default_layout()
     model = _hand_model()
     rng = np.random.default_rng(cfg.seed)
-    frames = [(sq, fr) for sq in seqs for fr in HotSequence(sq)]
+    frames = [(sq, fr) for sq in seqs
+              for fr in HotSequence(sq).frames[:cfg.first_frames or None]]
     if cfg.max_frames and len(frames) > cfg.max_frames:
         keep = np.unique(np.linspace(0, len(frames) - 1, cfg.max_frames).round().astype(int))
         frames = [frames[i] for i in keep]
