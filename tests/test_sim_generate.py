@@ -286,6 +286,8 @@ def test_seed_changes_objects_and_grasps():
     (["--frames", "1"], "--frames"),
     (["--resolution", "640"], "--resolution"),
     (["--workers", "0"], "--workers"),
+    (["--camera", "kinect"], "--camera"),
+    (["--sensor", "perfect"], "--sensor"),
 ])
 def test_cli_bad_input_one_line_error(tmp_path, args, msg):
     r = _cli("simulate", "--out", str(tmp_path / "o"), *args, timeout=60)

@@ -208,9 +208,10 @@ def test_cli_bad_sensor_one_line_error(tmp_path):
 # ---- whole simulations ---------------------------------------------------------------------------
 IDEAL_PIN = {
     # computed with the simulator before the sensor models existed (commit 74cdf9b): the
-    # `ideal` model must reproduce that output bit for bit
+    # `ideal` model must reproduce that output bit for bit. (The depth cloud `points` is not
+    # pinned: the oak camera model gained quantisation, flying pixels and occlusion holes.)
     "force": "d9bedc604408e71c", "force_raw": "d1f78f4cc41eea8e", "force_gt": "d805d9eaceaf6c32",
-    "points": "943f9efc4270911b", "pc_hand": "9fd5f14375de0ccd", "points_obj": "5cc6e645156a4433",
+    "pc_hand": "9fd5f14375de0ccd", "points_obj": "5cc6e645156a4433",
     "region_force": "3b344441010ad73b",
 }
 
@@ -220,7 +221,7 @@ def _hashes(out):
     for seq in sorted(find_sequences(out)):
         for fr in HotSequence(seq):
             pc, pt = load_npz_safe(fr.path / "pointcloud.npz"), load_npz_safe(fr.path / "points.npz")
-            for k in ("force", "force_raw", "force_gt", "points"):
+            for k in ("force", "force_raw", "force_gt"):
                 hs.setdefault(k, hashlib.sha256()).update(np.ascontiguousarray(pc[k]).tobytes())
             for k in ("pc_hand", "points_obj", "region_force"):
                 hs.setdefault(k, hashlib.sha256()).update(np.ascontiguousarray(pt[k]).tobytes())

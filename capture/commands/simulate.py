@@ -16,6 +16,7 @@ examples:
   capture simulate --out /tmp/t --categories sponge,plasticine --sequences 4 --frames 50
   capture simulate --out /tmp/fast --sequences 20 --no-depth --occupancy-points 0
   capture simulate --out /tmp/oracle --sequences 4 --sensor ideal
+  capture simulate --out /tmp/hot-like --sequences 6 --camera photoneo
 """
 
 
@@ -34,8 +35,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--views", type=int, default=1, help="camera views (DepthNNN) per sequence")
-    p.add_argument("--resolution", default="640x400",
-                   help="depth image WIDTHxHEIGHT (default 640x400, OAK-like)")
+    p.add_argument("--camera", default="oak",
+                   help="depth camera model: 'oak' (stereo: depth error growing with z^2 from "
+                        "the disparity quantisation, flying pixels at edges, occlusion holes, "
+                        "dropout; default) or 'photoneo' (structured light as in HOT: sub-mm "
+                        "noise, projector shadows)")
+    p.add_argument("--resolution", default=None,
+                   help="depth image WIDTHxHEIGHT (default: the camera's, oak 640x400, "
+                        "photoneo 1032x772)")
     p.add_argument("--occupancy-points", type=int, default=100000,
                    help="occupancy samples per frame (default 100000 as HOT; 0 = none)")
     p.add_argument("--no-depth", action="store_true",
@@ -60,10 +67,13 @@ def run(args: argparse.Namespace) -> int:
 
     from capture.cli import CommandError
 
-    try:
-        w, h = (int(x) for x in args.resolution.lower().split("x"))
-    except ValueError:
-        raise CommandError(f"--resolution must be WIDTHxHEIGHT, got {args.resolution!r}") from None
+    w = h = None
+    if args.resolution is not None:
+        try:
+            w, h = (int(x) for x in args.resolution.lower().split("x"))
+        except ValueError:
+            raise CommandError(f"--resolution must be WIDTHxHEIGHT, got {args.resolution!r}") \
+                from None
     if args.workers < 1:
         raise CommandError("--workers must be >= 1")
     if args.fps <= 0:
@@ -77,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
         cfg = SimConfig(categories=args.categories, sequences=args.sequences, frames=args.frames,
                         seed=args.seed, views=args.views, depth=not args.no_depth, width=w,
                         height=h, occupancy_points=args.occupancy_points,
-                        protocol=args.protocol, sensor=args.sensor)
+                        protocol=args.protocol, sensor=args.sensor, camera=args.camera)
     except ValueError as e:
         raise CommandError(str(e)) from None
     from tqdm import tqdm

@@ -1,12 +1,16 @@
-"""Virtual OAK-like stereo depth camera: ray casting, stereo noise, dropouts, back-projection.
+"""Virtual depth cameras (``oak`` stereo, ``photoneo`` structured light): ray casting, depth
+noise, holes, flying pixels, dropouts, back-projection.
 
 Frames: world = the simulator's world frame (metres; the object's rest centroid at the origin,
 +z up). Camera frame as in drivers.camera.Intrinsics: x right, y down, z forward (metres).
 ``T_cw`` (4x4) maps world -> camera: p_c = R p_w + t.
 
-Noise model (an active/passive stereo pair, baseline B, focal f px): disparity noise
-sigma_d px gives depth noise sigma_z = z^2 sigma_d / (f B), i.e. growing with z^2
-(0.7 mm at 0.3 m with the defaults: the real sample's cloud lies ~0.5 mm (median) off the GT surfaces). Missing pixels: where the surface is seen at a grazing
+Noise model (``CameraConfig``; presets ``camera_preset("oak" | "photoneo")``): disparity noise
+sigma_d px, quantised to the sub-pixel step q (oak), gives depth noise sigma_z = z^2 sigma_d /
+(f B), i.e. growing with z^2 (0.7 mm at 0.3 m for oak), plus a constant sigma_z0 (photoneo,
+0.65 mm: the real HOT sample's object points lie 0.5 mm (median) off its GT mesh). Flying pixels
+(oak) at depth jumps between two seen surfaces; occlusion shadows (both: the second camera or
+the projector, B along +x, cannot see the point). Missing pixels also: where the surface is seen at a grazing
 angle (|cos| below ``grazing_cos``, always dropped below half of it, with a linear ramp of
 drop probability between), at depth discontinuities (a neighbour pixel > ``edge_jump`` m
 further or nearer: stereo matching fails at occlusion edges; dropped with ``edge_drop``), and
@@ -24,9 +28,22 @@ from drivers.camera import Intrinsics
 
 @dataclass(frozen=True)
 class CameraConfig:
+    """A depth camera model (``CAMERAS`` holds the presets; lengths in metres, pixels px).
+
+    Stereo (``oak``): disparity d = f B / z with Gaussian disparity noise ``sigma_disparity_px``
+    quantised to ``quantisation_px`` (sub-pixel steps), so the depth error grows with z^2;
+    ``shadow``: pixels the second camera (B to the right) cannot see are holes (occlusion
+    shadows at object boundaries and around thin fingers); ``flying``: the fraction of pixels at
+    a depth jump between two surfaces that get a depth between them (flying pixels).
+    Structured light (``photoneo``): a small depth noise ``sigma_z0_m`` plus the same z^2 term
+    with a long baseline, projector shadows, no flying pixels. Both: drop-outs at grazing
+    angles, at depth jumps (``edge_drop``) and i.i.d. (``speckle``).
+    """
+
     width: int = 640
     height: int = 400
-    fx: float = 440.0            # OAK-D stereo pair at 640x400 (HFOV ~72 deg)
+    fx: float = 440.0            # focal length (px) at an image fx_width px wide
+    fx_width: int = 640          # OAK-D stereo pair at 640x400 (HFOV ~72 deg)
     baseline_m: float = 0.075
     sigma_disparity_px: float = 0.25
     grazing_cos: float = 0.26    # ~75 deg from the surface normal
@@ -35,6 +52,49 @@ class CameraConfig:
     speckle: float = 0.01
     distance_m: tuple[float, float] = (0.25, 0.38)
     elevation_deg: tuple[float, float] = (5.0, 60.0)
+    model: str = "oak"
+    quantisation_px: float = 0.0     # disparity step (px); 0 = continuous
+    sigma_z0_m: float = 0.0          # depth noise independent of z (m)
+    flying: float = 0.0              # fraction of two-surface edge pixels that fly
+    shadow: bool = False             # holes where the second camera/projector cannot see
+
+    def __post_init__(self) -> None:
+        if self.model not in CAMERAS_NAMES:
+            raise ValueError(f"--camera must be one of {', '.join(CAMERAS_NAMES)}, got "
+                             f"{self.model!r}")
+        for k in ("sigma_disparity_px", "quantisation_px", "sigma_z0_m", "flying", "speckle",
+                  "edge_drop"):
+            if not getattr(self, k) >= 0:
+                raise ValueError(f"camera {k} must be >= 0")
+
+
+CAMERAS_NAMES = ("oak", "photoneo")
+
+
+def camera_preset(name: str, width: int | None = None, height: int | None = None) -> CameraConfig:
+    """The ``oak`` or ``photoneo`` model at its default resolution or at width x height (the
+    field of view stays: the focal length scales with the width)."""
+    if name not in CAMERAS_NAMES:
+        raise ValueError(f"--camera must be one of {', '.join(CAMERAS_NAMES)}, got {name!r}")
+    if name == "oak":
+        # OAK-D (Pro) stereo at 640x400: 7.5 cm baseline, 1/8 px sub-pixel disparity (3
+        # fractional bits), ~0.25 px matching noise; flying pixels and occlusion holes
+        base = CameraConfig(model="oak", width=640, height=400, fx=440.0, baseline_m=0.075,
+                            sigma_disparity_px=0.25, quantisation_px=0.125, flying=0.3,
+                            shadow=True, edge_drop=0.5, speckle=0.02)
+    else:
+        # Photoneo PhoXi M (HOT's scanner) at 1032x772: structured light; 0.65 mm depth noise, as
+        # the real sample's object points (median 0.5 mm off the GT mesh); projector shadows
+        base = CameraConfig(model="photoneo", width=1032, height=772, fx=1150.0, fx_width=1032,
+                            baseline_m=0.35, sigma_disparity_px=0.1, sigma_z0_m=6.5e-4,
+                            quantisation_px=0.0, flying=0.0, shadow=True, edge_drop=0.2,
+                            speckle=0.002, grazing_cos=0.17, distance_m=(0.45, 0.65))
+    if width is None:
+        return base
+    from dataclasses import replace
+
+    h = height if height is not None else base.height
+    return replace(base, width=width, height=h)
 
 
 @dataclass(frozen=True)
@@ -83,7 +143,7 @@ def random_camera(rng: np.random.Generator, target: np.ndarray, cfg: CameraConfi
         if avoid_dir is None or d @ avoid_dir < 0.5:
             break
     eye = target + rng.uniform(*cfg.distance_m) * d
-    f = cfg.fx * cfg.width / 640.0 * rng.uniform(0.98, 1.02)
+    f = cfg.fx * cfg.width / cfg.fx_width * rng.uniform(0.98, 1.02)
     intr = Intrinsics(cfg.width, cfg.height, f, f, cfg.width / 2 + rng.normal(0, 2),
                       cfg.height / 2 + rng.normal(0, 2))
     return VirtualCamera(intr, look_at(eye, target), cfg)
@@ -116,7 +176,7 @@ def render_points(cam: VirtualCamera, meshes: list[tuple[np.ndarray, np.ndarray]
         nrm = hit["primitive_normals"].numpy().reshape(-1, 3)[idx]
         d_hit = dirs_w.reshape(-1, 3)[idx]
         cosang = np.abs((nrm * d_hit).sum(-1)) / np.linalg.norm(d_hit, axis=-1)
-        p_drop = np.clip((cfg.grazing_cos - cosang) / (0.5 * cfg.grazing_cos), 0.0, 1.0)
+        p_drop = np.clip((cfg.grazing_cos - cosang) / max(0.5 * cfg.grazing_cos, 1e-12), 0.0, 1.0)
         zf = np.where(valid, z, 1e3)   # missing = far (finite: no inf - inf)
         zp = np.pad(zf, 1, mode="edge")
         jump = np.zeros((H, W), bool)
@@ -127,7 +187,27 @@ def render_points(cam: VirtualCamera, meshes: list[tuple[np.ndarray, np.ndarray]
         drop = (u[:, 0] < p_drop) | (jump.reshape(-1)[idx] & (u[:, 1] < cfg.edge_drop)) \
             | (u[:, 2] < cfg.speckle)
         zi = z.reshape(-1)[idx]
-        zi = zi + rng.normal(size=len(idx)) * zi ** 2 * cfg.sigma_disparity_px / (K.fx * cfg.baseline_m)
+        n_d = rng.normal(size=len(idx))
+        fB = K.fx * cfg.baseline_m
+        if cfg.quantisation_px > 0:
+            # stereo: noisy disparity quantised to the sub-pixel step, back to depth
+            disp = fB / zi + n_d * cfg.sigma_disparity_px
+            disp = np.maximum(np.round(disp / cfg.quantisation_px), 1.0) * cfg.quantisation_px
+            zi_new = fB / disp
+        else:
+            zi_new = zi + n_d * zi ** 2 * cfg.sigma_disparity_px / fB
+        if cfg.sigma_z0_m > 0:
+            zi_new = zi_new + cfg.sigma_z0_m * rng.normal(size=len(idx))
+        if cfg.flying > 0:
+            # flying pixels: at a jump between two seen surfaces, a depth in between
+            zn = _jump_neighbour(zf, valid, cfg.edge_jump).reshape(-1)[idx]
+            fly = np.isfinite(zn) & (rng.random(len(idx)) < cfg.flying)
+            t = rng.random(len(idx))
+            zi_new = np.where(fly, zi_new + t * (np.nan_to_num(zn) - zi_new), zi_new)
+            drop &= ~fly
+        if cfg.shadow:
+            drop |= _shadowed(scene, cam, dirs_c.reshape(-1, 3)[idx] * zi[:, None], o3d)
+        zi = zi_new
         z = z.reshape(-1)
         z[idx] = zi
         z = z.reshape(H, W)
@@ -138,6 +218,38 @@ def render_points(cam: VirtualCamera, meshes: list[tuple[np.ndarray, np.ndarray]
     pc = dirs_c[valid] * z[valid, None]
     pw = pc @ T_wc[:3, :3].T + T_wc[:3, 3]
     return pw, z.astype(np.float32)
+
+
+def _jump_neighbour(zf: np.ndarray, valid: np.ndarray, jump: float) -> np.ndarray:
+    """(H, W) depth of the 4-neighbour across the largest depth jump (> ``jump`` m) to another
+    seen surface, NaN where there is none."""
+    H, W = zf.shape
+    zp = np.pad(zf, 1, mode="edge")
+    vp = np.pad(valid, 1, mode="constant")
+    best = np.full((H, W), np.nan)
+    size = np.zeros((H, W))
+    for dy, dx in ((0, 1), (1, 0), (0, -1), (-1, 0)):
+        nb = zp[1 + dy:1 + dy + H, 1 + dx:1 + dx + W]
+        ok = vp[1 + dy:1 + dy + H, 1 + dx:1 + dx + W] & valid
+        d = np.abs(nb - zf)
+        take = ok & (d > jump) & (d > size)
+        best = np.where(take, nb, best)
+        size = np.where(take, d, size)
+    return best
+
+
+def _shadowed(scene, cam: VirtualCamera, p_cam: np.ndarray, o3d) -> np.ndarray:
+    """(N,) True where the camera-frame points ``p_cam`` (m) are hidden from the second
+    viewpoint (the stereo pair's other camera, or the projector) ``baseline_m`` along +x:
+    the occlusion shadows of stereo and structured light."""
+    T_wc = cam.T_wc
+    pw = p_cam @ T_wc[:3, :3].T + T_wc[:3, 3]
+    eye2 = T_wc[:3, :3] @ np.array([cam.config.baseline_m, 0.0, 0.0]) + T_wc[:3, 3]
+    d = pw - eye2
+    dist = np.linalg.norm(d, axis=1)
+    rays = np.concatenate([np.broadcast_to(eye2, d.shape), d / dist[:, None]], 1)
+    t = scene.cast_rays(o3d.core.Tensor(rays.astype(np.float32)))["t_hit"].numpy()
+    return t < dist - 1e-3 * np.maximum(dist, 0.1)     # something nearer on the way
 
 
 def _rays(cam: VirtualCamera):
@@ -160,6 +272,8 @@ def _rays(cam: VirtualCamera):
 
 
 def depth_sigma(cam: VirtualCamera, z: np.ndarray) -> np.ndarray:
-    """Depth noise standard deviation (m) of the noise model at depth z (m)."""
+    """Depth noise standard deviation (m) of the noise model at depth z (m): disparity noise
+    and quantisation (step q: q / sqrt(12)) through z^2 / (f B), and the constant term."""
     cfg = cam.config
-    return np.asarray(z) ** 2 * cfg.sigma_disparity_px / (cam.intrinsics.fx * cfg.baseline_m)
+    sd = np.hypot(cfg.sigma_disparity_px, cfg.quantisation_px / np.sqrt(12.0))
+    return np.hypot(np.asarray(z) ** 2 * sd / (cam.intrinsics.fx * cfg.baseline_m), cfg.sigma_z0_m)

@@ -29,13 +29,14 @@ class SimConfig:
     seed: int = 0
     views: int = 1
     depth: bool = True
-    width: int = 640
-    height: int = 400
+    width: int | None = None        # depth image size; None = the camera model's (oak 640x400)
+    height: int | None = None
     occupancy_points: int = 100000
     objects_per_category: int = 5
     hand: str = "vitam-hand"
     protocol: str = "hot"           # phase layout (recon.sim.grasp.PROTOCOLS)
     sensor: SensorConfig | str = "realistic"   # tactile sensor model (recon.sim.sensor)
+    camera: str = "oak"             # depth camera model (recon.sim.camera.CAMERAS_NAMES)
 
     def __post_init__(self) -> None:
         from .grasp import PROTOCOLS
@@ -62,6 +63,13 @@ class SimConfig:
             raise ValueError("--views must be >= 1")
         if self.occupancy_points < 0:
             raise ValueError("--occupancy-points must be >= 0")
+        from .camera import camera_preset
+
+        preset = camera_preset(self.camera)          # validates the name
+        if (self.width is None) != (self.height is None):
+            raise ValueError("give both camera width and height, or neither")
+        if self.width is None:
+            self.width, self.height = preset.width, preset.height
         if self.width < 16 or self.height < 16:
             raise ValueError("camera resolution must be at least 16 x 16")
 
@@ -137,7 +145,7 @@ def run_job(job: Job, cfg: SimConfig, out: Path, rig=None) -> dict:
     t_sim = time.perf_counter() - t0
     c, s = normalisation(pc_ply)
     lay = default_layout()
-    ccfg = cam_mod.CameraConfig(width=cfg.width, height=cfg.height)
+    ccfg = cam_mod.camera_preset(cfg.camera, cfg.width, cfg.height)
     palm_grasp = plan.approach_dir * 0.06
     cams = [cam_mod.random_camera(np.random.default_rng([cfg.seed, 3, job.index, v]),
                                   0.5 * palm_grasp, ccfg, avoid_dir=plan.approach_dir)
