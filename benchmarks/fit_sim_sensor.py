@@ -29,7 +29,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-FREE = ("floor", "gain", "palm_thickness_mm", "offset_mm", "twist_deg", "thickness_mm", "noise", "floor", "row_crosstalk",
+FREE = ("floor", "gain", "palm_thickness_mm", "offset_mm", "twist_deg", "thickness_mm", "noise", "row_crosstalk",
         "col_crosstalk", "hysteresis", "lag_frames")
 """Parameters the search moves; the rest (saturation, dead, ADC) are set from direct
 observations of the sample (its top readings, no reading in frame 1) and the hardware."""

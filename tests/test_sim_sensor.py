@@ -228,17 +228,18 @@ def _hashes(out):
     return {k: v.hexdigest()[:16] for k, v in hs.items()}
 
 
-def _tiny(sensor):
+def _tiny(sensor, grasp="rich"):
     from recon.sim.generate import SimConfig
 
     return SimConfig(categories=("bottle", "sponge"), sequences=2, frames=8, seed=5, depth=True,
-                     width=64, height=40, occupancy_points=0, sensor=sensor)
+                     width=64, height=40, occupancy_points=0, sensor=sensor, grasp=grasp)
 
 
 def test_ideal_sensor_reproduces_the_original_output_bit_for_bit(tmp_path):
+    """``--sensor ideal --grasp simple``: the simulator before issue 15, bit for bit."""
     from recon.sim.generate import generate
 
-    generate(tmp_path, _tiny("ideal"), workers=1)
+    generate(tmp_path, _tiny("ideal", grasp="simple"), workers=1)
     assert _hashes(tmp_path) == IDEAL_PIN
 
 

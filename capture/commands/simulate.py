@@ -15,7 +15,7 @@ examples:
   capture simulate --out data/hot-sim --sequences 100 --frames 60 --workers 2
   capture simulate --out /tmp/t --categories sponge,plasticine --sequences 4 --frames 50
   capture simulate --out /tmp/fast --sequences 20 --no-depth --occupancy-points 0
-  capture simulate --out /tmp/oracle --sequences 4 --sensor ideal
+  capture simulate --out /tmp/oracle --sequences 4 --sensor ideal --grasp simple
   capture simulate --out /tmp/hot-like --sequences 6 --camera photoneo
 """
 
@@ -35,6 +35,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--views", type=int, default=1, help="camera views (DepthNNN) per sequence")
+    p.add_argument("--grasp", default="rich",
+                   help="grasp model: 'rich' (per-joint synergies and noise, fingers touching "
+                        "with tips, pads or proximal phalanges, fingers that take no part; "
+                        "default) or 'simple' (every finger flexes until contact)")
+    p.add_argument("--hand-shape", type=float, default=0.0, metavar="S",
+                   help="hand shape variation per sequence, S x the population std of size and "
+                        "finger length (default 0: the mean hand, which HOT's 'mano' rows assume;"
+                        " the shape is stored as 'betas')")
     p.add_argument("--camera", default="oak",
                    help="depth camera model: 'oak' (stereo: depth error growing with z^2 from "
                         "the disparity quantisation, flying pixels at edges, occlusion holes, "
@@ -87,7 +95,8 @@ def run(args: argparse.Namespace) -> int:
         cfg = SimConfig(categories=args.categories, sequences=args.sequences, frames=args.frames,
                         seed=args.seed, views=args.views, depth=not args.no_depth, width=w,
                         height=h, occupancy_points=args.occupancy_points,
-                        protocol=args.protocol, sensor=args.sensor, camera=args.camera)
+                        protocol=args.protocol, sensor=args.sensor, camera=args.camera,
+                        grasp=args.grasp, hand_shape=args.hand_shape)
     except ValueError as e:
         raise CommandError(str(e)) from None
     from tqdm import tqdm

@@ -37,9 +37,14 @@ class SimConfig:
     protocol: str = "hot"           # phase layout (recon.sim.grasp.PROTOCOLS)
     sensor: SensorConfig | str = "realistic"   # tactile sensor model (recon.sim.sensor)
     camera: str = "oak"             # depth camera model (recon.sim.camera.CAMERAS_NAMES)
+    grasp: str = "rich"             # grasp model (recon.sim.grasp.GRASPS)
+    hand_shape: float = 0.0         # hand shape variation, x grasp.SHAPE_STD (0 = the mean hand)
 
     def __post_init__(self) -> None:
-        from .grasp import PROTOCOLS
+        from .grasp import GRASPS, PROTOCOLS
+
+        if self.grasp not in GRASPS:
+            raise ValueError(f"--grasp must be one of {', '.join(GRASPS)}, got {self.grasp!r}")
 
         if isinstance(self.sensor, str):
             self.sensor = SensorConfig(model=self.sensor)
@@ -61,6 +66,8 @@ class SimConfig:
             raise ValueError("--frames must be between 2 and 1000 (HOT-like sequences use 50-100)")
         if self.views < 1:
             raise ValueError("--views must be >= 1")
+        if not 0 <= self.hand_shape <= 3:
+            raise ValueError("--hand-shape must be between 0 and 3")
         if self.occupancy_points < 0:
             raise ValueError("--occupancy-points must be >= 0")
         from .camera import camera_preset
@@ -138,10 +145,17 @@ def run_job(job: Job, cfg: SimConfig, out: Path, rig=None) -> dict:
 
     t0 = time.perf_counter()
     rig = rig or get_rig(cfg.hand)
+    betas = np.zeros(10)
+    if cfg.hand_shape > 0:
+        # this sequence's hand: its own rng stream, so the grasp draws do not move
+        from .grasp import HandRig, draw_shape
+
+        betas = draw_shape(np.random.default_rng([cfg.seed, 7, job.index]), cfg.hand_shape)
+        rig = HandRig(rig.model, rig.anchors.shape[1], shape=betas)
     obj, pc_ply = object_for(cfg, job.category, job.obj_index)
     rng = np.random.default_rng([cfg.seed, 2, job.index])
     plan, frames = simulate_sequence(obj, rig, rng, cfg.frames, protocol=cfg.protocol,
-                                     sensor=cfg.sensor)
+                                     sensor=cfg.sensor, grasp=cfg.grasp)
     t_sim = time.perf_counter() - t0
     c, s = normalisation(pc_ply)
     lay = default_layout()
@@ -165,6 +179,7 @@ def run_job(job: Job, cfg: SimConfig, out: Path, rig=None) -> dict:
         "units": {"hot_pressure_ref_pa": HOT_PRESSURE_REF_PA, "force_scale": FORCE_SCALE,
                   "skin_tol_m": SKIN_TOL_M},
         "phases": [f.phase for f in frames],
+        "hand_betas": betas,
     })
     t_io = t_depth = t_occ = 0.0
     max_pen = 0.0
@@ -217,7 +232,8 @@ def run_job(job: Job, cfg: SimConfig, out: Path, rig=None) -> dict:
                 extra_pts={"contact_hand": contact_hand, "joints": (f.joints - c) / s,
                            "taxels": (f.taxels - c) / s,
                            "region_force": lay.region_means(force),
-                           "pose": f.pose, "trans": f.trans, "obj_translation": f.obj_translation,
+                           "pose": f.pose, "trans": f.trans, "betas": betas,
+                           "obj_translation": f.obj_translation,
                            "penetration": np.float64(f.penetration)})
             t_io += time.perf_counter() - tb
     return {"index": job.index, "category": obj.category, "object": obj.name,

@@ -59,8 +59,11 @@ class HandRig:
     taxel anchors. ``model`` follows recon.hand's API: ``forward(pose (B,48), trans (B,3))`` ->
     ``.vertices (B,V,3)``, ``.joints (B,21,3)``, ``.taxels (B,456,3)``; ``model.faces``."""
 
-    def __init__(self, model, anchors_k: int = 3) -> None:
+    def __init__(self, model, anchors_k: int = 3, shape: np.ndarray | None = None) -> None:
+        """``shape``: (10,) betas of this hand (built-in model: beta0 size, beta1 finger length;
+        None = the mean hand)."""
         self.model = model
+        self.shape = None if shape is None else np.asarray(shape, np.float64).reshape(-1)
         self.faces = _to_numpy(model.faces).astype(np.int64)
         rest = self.forward(np.zeros((1, 48)), np.zeros((1, 3)))
         self.rest_vertices = rest["vertices"][0]
@@ -97,8 +100,11 @@ class HandRig:
                 torch.set_num_threads(1)      # small batches: threads only add overhead
             p = torch.as_tensor(np.asarray(pose), dtype=torch.float32)
             t = torch.as_tensor(np.asarray(trans), dtype=torch.float32)
+            sh = None
+            if self.shape is not None:
+                sh = torch.as_tensor(self.shape, dtype=torch.float32)[None].expand(len(p), -1)
             with torch.no_grad():
-                out = self.model.forward(p, t)
+                out = self.model.forward(p, t) if sh is None else self.model.forward(p, t, sh)
         except ImportError:  # pragma: no cover - torch is a dependency
             out = self.model.forward(np.asarray(pose), np.asarray(trans))
         return {"vertices": _to_numpy(out.vertices), "joints": _to_numpy(out.joints),
@@ -148,13 +154,16 @@ class HandRig:
         self.axes = axes
 
     # ---- poses -----------------------------------------------------------------------------
-    def finger_pose(self, s: np.ndarray, base: np.ndarray | None = None) -> np.ndarray:
-        """(45,) joint axis-angles for flexions s (5,) in FINGERS order (+ optional base)."""
+    def finger_pose(self, s: np.ndarray, base: np.ndarray | None = None,
+                    joint_gain: np.ndarray | None = None) -> np.ndarray:
+        """(45,) joint axis-angles for flexions s (5,) in FINGERS order (+ optional base; with
+        ``joint_gain`` (5, 3), joint j of finger i flexes by gain[i, j] x its share)."""
         out = np.zeros((15, 3)) if base is None else base.reshape(15, 3).copy()
         for i, f in enumerate(FINGERS):
             mx = FLEX_MAX["thumb" if f == "thumb" else "finger"]
             for j in range(3):
-                out[3 * i + j] += s[i] * mx[j] * self.axes[3 * i + j]
+                g = 1.0 if joint_gain is None else joint_gain[i, j]
+                out[3 * i + j] += s[i] * mx[j] * g * self.axes[3 * i + j]
         return out.reshape(45)
 
 
@@ -186,6 +195,12 @@ class GraspPlan:
     base_pose: np.ndarray          # (45,) small per-sequence joint offsets (abduction, twist)
     lift: float                    # lift height during hold (m), 0 = no lift
     phases: tuple[int, int, int, int]   # frame indices: close start, squeeze start, hold start, release start
+    # the rich grasp model (``enrich_plan``; None = the simple model: every finger flexes
+    # until contact with fixed joint shares)
+    joint_gain: np.ndarray | None = None   # (5, 3) per-joint flexion gain (synergy + noise)
+    active: np.ndarray | None = None       # (5,) bool: the finger takes part in the grasp
+    hover: np.ndarray | None = None        # (5,) a passive finger stops at this fraction of
+                                           # its contact flexion (no contact)
 
     def phase(self, t: int) -> tuple[str, float]:
         """(phase name, progress 0..1 within it) of frame t (0-based)."""
@@ -196,6 +211,49 @@ class GraspPlan:
             if t < hi:
                 return name, (t - lo) / max(hi - lo - 1, 1)
         return "release", 1.0
+
+
+GRASPS = ("rich", "simple")
+"""Grasp models: "rich" = per-joint synergies and noise (fingers touch with different parts:
+tips, pads, proximal phalanges) and fingers that take no part; "simple" = every finger flexes
+with fixed joint shares until contact (the original model)."""
+PARTICIPATION = np.array([0.85, 0.8, 0.55, 0.65, 0.95])
+"""Probability that a finger (FINGERS order) takes part in a grasp."""
+SYNERGY_STD = 0.25
+"""Std of the hand-wide synergy: distal vs proximal curl, shared by the four fingers."""
+JOINT_NOISE_STD = 0.15
+"""Std of each joint's own flexion-gain noise."""
+
+
+def enrich_plan(plan: GraspPlan, rng: np.random.Generator) -> GraspPlan:
+    """Add the rich grasp model's draws to ``plan`` (in place; returns it): joint gains from a
+    hand-wide synergy (more distal curl = fingertip contact, less = pad and proximal contact)
+    plus per-joint noise, and the fingers that take part (at least the thumb or one other and
+    one more; the others hover short of contact)."""
+    syn = rng.normal(0.0, SYNERGY_STD)
+    shape = np.array([-0.6, 0.2, 1.0])           # proximal, middle, distal share of the synergy
+    gain = 1.0 + syn * shape[None, :] + rng.normal(0.0, JOINT_NOISE_STD, (5, 3))
+    gain[FINGERS.index("thumb")] = 1.0 + rng.normal(0.0, JOINT_NOISE_STD, 3)
+    plan.joint_gain = np.clip(gain, 0.5, 1.6)
+    active = rng.random(5) < PARTICIPATION
+    if active.sum() < 2:                          # a grasp needs two opposing contacts
+        active[FINGERS.index("thumb")] = True
+        active[int(rng.integers(0, 4))] = True
+    plan.active = active
+    plan.hover = rng.uniform(0.4, 0.85, 5)
+    return plan
+
+
+SHAPE_STD = (1.5, 1.0)
+"""Std of the built-in hand's beta0 (size, 4 % per unit: adult hand lengths vary by ~6 %) and
+beta1 (finger length, 4 % per unit) under ``--hand-shape``."""
+
+
+def draw_shape(rng: np.random.Generator, scale: float = 1.0) -> np.ndarray:
+    """(10,) betas of one sequence's hand: beta0, beta1 ~ N(0, SHAPE_STD x scale), others 0."""
+    b = np.zeros(10)
+    b[:2] = rng.normal(0.0, 1.0, 2) * np.asarray(SHAPE_STD) * scale
+    return b
 
 
 PROTOCOLS = ("hot", "full")

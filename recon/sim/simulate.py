@@ -22,8 +22,8 @@ import numpy as np
 
 from . import contact as C
 from .deform import ObjectState, contact_modulus, hertz_depth, object_share
-from .grasp import FINGERS, GraspPlan, HandRig, _ease, axis_angle_to_matrix, grasp_rotation, \
-    make_plan, matrix_to_axis_angle
+from .grasp import FINGERS, GRASPS, GraspPlan, HandRig, _ease, axis_angle_to_matrix, \
+    enrich_plan, grasp_rotation, make_plan, matrix_to_axis_angle
 from .objects import SimObject
 from .sensor import SensorConfig
 
@@ -80,7 +80,8 @@ class HandSolver:
         self.centre = np.array([0.0, 0.0, plan.height])
 
     def pose(self, R: np.ndarray, s: np.ndarray) -> np.ndarray:
-        return np.concatenate([matrix_to_axis_angle(R), self.rig.finger_pose(s, self.plan.base_pose)])
+        return np.concatenate([matrix_to_axis_angle(R),
+                               self.rig.finger_pose(s, self.plan.base_pose, self.plan.joint_gain)])
 
     def posed(self, R, s, trans):
         out = self.rig.forward(self.pose(R, s)[None], np.asarray(trans)[None])
@@ -133,7 +134,7 @@ class HandSolver:
         def overlaps(S):                      # S (B, 5) -> (B, 5) max overlap per finger
             poses = np.repeat(base[None], len(S), 0)
             for k in range(len(S)):
-                poses[k, 3:] = self.rig.finger_pose(S[k], self.plan.base_pose)
+                poses[k, 3:] = self.rig.finger_pose(S[k], self.plan.base_pose, self.plan.joint_gain)
             V = self.rig.forward(poses, np.repeat(np.asarray(trans)[None], len(S), 0))["vertices"]
             dep = q.depth(V)
             return np.stack([dep[:, ix].max(1) for ix in self.finger_idx], 1)
@@ -161,13 +162,20 @@ class HandSolver:
 
 def simulate_sequence(obj: SimObject, rig: HandRig, rng: np.random.Generator, n_frames: int,
                       plan: GraspPlan | None = None, protocol: str = "hot",
-                      sensor: SensorConfig = SensorConfig()
+                      sensor: SensorConfig = SensorConfig(), grasp: str = "rich"
                       ) -> tuple[GraspPlan, list[FrameGT]]:
     """Simulate one grasp of ``obj``. Returns the plan and the per-frame ground truth.
 
     ``protocol``: the phase layout of a drawn plan (recon.sim.grasp.PROTOCOLS); ``sensor``: the
-    tactile sensor model (``recon.sim.sensor``; ``IDEAL`` = the original output bit for bit)."""
-    plan = plan or make_plan(obj, rng, n_frames, protocol)
+    tactile sensor model (``recon.sim.sensor``; ``IDEAL`` = the original output bit for bit, with
+    ``grasp="simple"``); ``grasp``: "rich" (synergies, per-joint noise, passive fingers;
+    ``grasp.enrich_plan``) or "simple" (every finger flexes until contact)."""
+    if grasp not in GRASPS:
+        raise ValueError(f"--grasp must be one of {', '.join(GRASPS)}, got {grasp!r}")
+    if plan is None:
+        plan = make_plan(obj, rng, n_frames, protocol)
+        if grasp == "rich":
+            enrich_plan(plan, rng)
     anchors, margin, glove = rig.anchors, 0.0, None
     if not sensor.ideal:
         # the glove of this sequence: drawn after the plan, so the grasp is the same for every
@@ -212,6 +220,10 @@ def simulate_sequence(obj: SimObject, rig: HandRig, rng: np.random.Generator, n_
             if s_contact is None:   # the reference (rest shape) does not change: solve once
                 s_touch, touching = solver.solve_fingers(q, R, trans, np.full(5, 3e-4), s_open)
                 s_contact = np.where(touching, s_touch, 0.85)
+                if plan.active is not None:
+                    # passive fingers stop short of the object
+                    hov = s_open + plan.hover * (s_contact - s_open)
+                    s_contact = np.where(plan.active, s_contact, hov)
             s = s_open.copy()
             for k, fi in enumerate(plan.close_order):
                 start = 0.6 * k / 5
@@ -226,6 +238,9 @@ def simulate_sequence(obj: SimObject, rig: HandRig, rng: np.random.Generator, n_
             trans = solver.wrist(R, lam, np.zeros(3), s_last)
             floor = s_contact if s_contact is not None else s_open
             s, _ = solver.solve_fingers(q, R, trans, np.maximum(e * solver.u_max, 3e-4), floor)
+            if plan.active is not None and s_contact is not None:
+                # passive fingers keep hovering (never deeper than the solver allows)
+                s = np.where(plan.active, s, np.minimum(s, s_contact))
         elif phase == "hold":
             if held is None:
                 held = (R, trans, s_last.copy())

@@ -109,8 +109,7 @@ def _uses_varied_shape(seq_dir: Path) -> bool:
         doc = json.loads(meta.read_text())
     except (OSError, ValueError):
         return False
-    shape = doc.get("hand_shape") or {}
-    return bool(shape) and any(abs(float(v) - 1.0) > 1e-12 for v in shape.get("scale", [1.0]))
+    return any(abs(float(b)) > 0 for b in doc.get("hand_betas") or [])
 
 
 def collect(root: str | Path, cfg: StatsConfig = StatsConfig(), progress=None) -> dict:

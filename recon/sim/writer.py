@@ -39,6 +39,8 @@ EXTRA_POINTS_KEYS = {
     "region_force": "(22,) float64 per-region mean of `force` (M_j), HOT units",
     "pose": "(48,) float64 hand-model pose in the world frame (global rotation first)",
     "trans": "(3,) float64 hand-model translation, metres, world",
+    "betas": "(10,) float64 hand-model shape (built-in: beta0 size, beta1 finger length; 0 = "
+             "the mean hand, as `mano` assumes)",
     "obj_translation": "(3,) float64 rigid translation of the object (lift), metres",
     "penetration": "() float64 max depth of GT hand vertices inside the object, metres",
 }
