@@ -37,6 +37,8 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="2 sequences x 20 frames")
     ap.add_argument("--sequences", type=int, default=4)
     ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--variant", choices=("full", "gt", "both"), default="both",
+                    help="full HOT output, GT only, or both (default)")
     args = ap.parse_args()
     from recon.sim.generate import SimConfig, get_rig
 
@@ -51,8 +53,10 @@ def main() -> int:
     print(f"HOT-sim benchmark: {n_seq} sequences x {n_fr} frames, categories "
           f"{','.join(cats[:n_seq])}...; load average {os.getloadavg()[0]:.1f} on "
           f"{os.cpu_count()} CPUs")
-    for label, kw in (("full HOT output (640x400 depth, 100k occupancy)", {}),
-                      ("GT only (--no-depth --occupancy-points 0)", {"depth": False, "occupancy_points": 0})):
+    variants = (("full HOT output (640x400 depth, 100k occupancy)", {}),
+                ("GT only (--no-depth --occupancy-points 0)", {"depth": False, "occupancy_points": 0}))
+    variants = {"full": variants[:1], "gt": variants[1:], "both": variants}[args.variant]
+    for label, kw in variants:
         cfg = SimConfig(categories=cats, sequences=n_seq, frames=n_fr, **kw)
         wall1, res = _run(cfg, 1)
         frames = sum(r["frames"] for r in res)
@@ -60,9 +64,11 @@ def main() -> int:
         print(f"\n[{label}]")
         print(f"  1 worker : {frames / wall1:.2f} frames/s ({wall1 / frames:.3f} s/frame): "
               + ", ".join(f"{k[2:]} {v:.3f}" for k, v in parts.items()) + " s/frame")
+        load1 = os.getloadavg()[0]
         wall2, _ = _run(cfg, 2)
         print(f"  2 workers: {frames / wall2:.2f} frames/s wall ({wall2 / frames:.3f} s/frame, "
-              f"incl. worker start-up)")
+              f"incl. worker start-up): {wall1 / wall2:.2f}x one worker (target >= 1.7x; "
+              f"load average {load1:.1f} / {os.getloadavg()[0]:.1f} after the 1- / 2-worker run)")
         est1 = target * wall1 / frames / 60
         est2 = target * wall2 / frames / 60
         print(f"  extrapolated 100 sequences x 60 frames: 1 worker {est1:.1f} min, 2 workers "

@@ -245,13 +245,30 @@ def run_job(job: Job, cfg: SimConfig, out: Path, rig=None) -> dict:
 
 _WORKER = {}
 
+THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+              "NUMEXPR_NUM_THREADS", "VECLIB_MAXIMUM_THREADS", "TBB_NUM_THREADS")
+"""Thread-pool sizes set to 1 in worker processes: each worker is one core's worth of work, and
+torch, OpenBLAS and Open3D's (Embree/TBB, OpenMP) pools would otherwise each start a thread per
+core in every worker and fight over the cores (2 workers were slower than 1 on 2 cores)."""
 
-def _init_worker(cfg: SimConfig, out: str) -> None:
+
+def _init_worker(cfg: SimConfig, out: str, cores=None) -> None:
+    import os
+
+    if cores is not None:
+        # one core per worker: Open3D's TBB pool sizes itself from the affinity mask, and
+        # nothing else limits it
+        try:
+            core = cores.get(timeout=10)
+            os.sched_setaffinity(0, {core})
+        except Exception:  # noqa: BLE001 - no affinity support / queue trouble: run unpinned
+            pass
     try:
         import torch
 
         torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover
+        torch.set_num_interop_threads(1)
+    except (ImportError, RuntimeError):  # pragma: no cover - interop threads already started
         pass
     _WORKER["cfg"], _WORKER["out"] = cfg, Path(out)
     get_rig(cfg.hand)
@@ -280,15 +297,43 @@ def generate(out: str | Path, cfg: SimConfig, workers: int = 1, progress=None) -
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
+        import os
+
         ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
-                                 initargs=(cfg, str(out))) as ex:
-            futs = [ex.submit(_work, j) for j in todo]
-            for fu in as_completed(futs):
-                r = fu.result()
-                results.append(r)
-                if progress:
-                    progress(r)
+        cores = None
+        try:
+            avail = sorted(os.sched_getaffinity(0))
+        except AttributeError:  # pragma: no cover - not Linux
+            avail = []
+        if 1 < workers <= len(avail):
+            cores = ctx.Queue()
+            for k in range(workers):
+                cores.put(avail[k % len(avail)])
+        # spawned workers inherit the environment: single-threaded pools from the start
+        saved = {k: os.environ.get(k) for k in THREAD_ENV}
+        os.environ.update({k: "1" for k in THREAD_ENV})
+        try:
+            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                                     initializer=_init_worker,
+                                     initargs=(cfg, str(out), cores)) as ex:
+                futs = [ex.submit(_work, j) for j in todo]     # starts the workers
+                for k, v in saved.items():        # the parent's own environment as it was
+                    if v is None:
+                        os.environ.pop(k, None)
+                    else:
+                        os.environ[k] = v
+                saved = {}
+                for fu in as_completed(futs):
+                    r = fu.result()
+                    results.append(r)
+                    if progress:
+                        progress(r)
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
     results.sort(key=lambda r: r["index"])
     entries: dict[str, list[tuple[str, str]]] = {}
     for r in results:
