@@ -82,3 +82,21 @@ def test_cli_bad_input_one_line_error(args, msg):
     r = run_capture("sim-stats", *args, "--quiet", timeout=60)
     assert_one_line_error(r)
     assert msg in r.stderr
+
+
+FIT_CHECK = dict(sequences=36, frames=40, seed=303)
+"""The realistic simulation the sensor's final values were checked on (6 sequences per
+category; its frames 1-16 against the real sample's frames 1-16; docs/simulator.md). Smaller
+sets scatter too much from seed to seed (12-18 sequences: M_j median 0.9-2.5x) for a +-25 %
+test."""
+
+
+def test_realistic_sensor_meets_the_real_sample_within_25_percent(hot_sample_seq, tmp_path):
+    from recon.sim.generate import SimConfig, generate
+    from recon.sim.stats import sim_stats
+
+    generate(tmp_path, SimConfig(depth=False, occupancy_points=0, **FIT_CHECK))
+    res = sim_stats(hot_sample_seq, tmp_path, StatsConfig(cloud_points=0, first_frames=16))
+    bad = [(r["name"], round(r["ratio"], 3)) for r in res["rows"] if r["target"] and not r["ok"]]
+    assert not bad, bad
+    assert res["targets_met"]

@@ -55,23 +55,23 @@ class SensorConfig:
     original output (5 % multiplicative noise, 2e-4 threshold) bit for bit."""
 
     model: str = "realistic"
-    offset_mm: float = 9.1         # std per tangential axis of a group's glove offset (mm)
-    twist_deg: float = 7.4         # std of a group's twist about the skin normal (deg)
+    offset_mm: float = 9.0         # std per tangential axis of a group's glove offset (mm)
+    twist_deg: float = 9.6         # std of a group's twist about the skin normal (deg)
     thickness_mm: float = 0.6      # fabric thickness on the fingers: the sensing layer touches
                                    # this much before the model's skin does (mm)
-    palm_thickness_mm: float = 6.2  # the same on the palm: fabric plus the soft palm the
+    palm_thickness_mm: float = 7.0  # the same on the palm: fabric plus the soft palm the
                                    # hand model's flat palm does not have (mm)
-    gain: float = 0.195             # sensitivity: reading / true HOT pressure
+    gain: float = 0.32                        # sensitivity: reading / true HOT pressure
     gain_spread: float = 0.3       # per-taxel log-normal sigma of the sensitivity
-    hysteresis: float = 0.24       # fraction of (recent peak - now) added while unloading
+    hysteresis: float = 0.185       # fraction of (recent peak - now) added while unloading
     hysteresis_relax: float = 0.2  # per-frame decay of the remembered peak towards the input
-    lag_frames: float = 0.7        # first-order time constant of the response (frames)
-    row_crosstalk: float = 0.03    # leak to the adjacent cell along the row (fraction)
-    col_crosstalk: float = 0.03    # leak to the adjacent cell along the column (fraction)
+    lag_frames: float = 0.9        # first-order time constant of the response (frames)
+    row_crosstalk: float = 0.023    # leak to the adjacent cell along the row (fraction)
+    col_crosstalk: float = 0.023    # leak to the adjacent cell along the column (fraction)
     crosstalk_decay: float = 0.7   # leak factor per further cell
     drift: float = 2e-6            # std of a taxel's baseline drift rate (HOT units / frame)
     noise: float = 1e-5            # additive noise std (HOT units)
-    floor: float = 1.95e-4            # tare dead band subtracted from every reading (HOT units)
+    floor: float = 6.5e-4            # tare dead band subtracted from every reading (HOT units)
     saturation: float = 0.0118     # saturation level (HOT units; the real sample's top ~0.0116-0.0124)
     saturation_spread: float = 0.03  # per-taxel relative spread of the saturation level
     dead: float = 0.01             # fraction of dead taxels (read 0)
