@@ -244,6 +244,9 @@ def run_job(job: Job, cfg: SimConfig, out: Path, rig=None) -> dict:
 
 
 _WORKER = {}
+PIN_WORKERS = __import__("os").environ.get("VITAM_SIM_PIN", "1") != "0"
+"""Pin each worker process to its own core (see ``_init_worker``); VITAM_SIM_PIN=0 turns it
+off (on a machine shared with other jobs a pinned worker cannot move off a busy core)."""
 
 THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
               "NUMEXPR_NUM_THREADS", "VECLIB_MAXIMUM_THREADS", "TBB_NUM_THREADS")
@@ -305,7 +308,7 @@ def generate(out: str | Path, cfg: SimConfig, workers: int = 1, progress=None) -
             avail = sorted(os.sched_getaffinity(0))
         except AttributeError:  # pragma: no cover - not Linux
             avail = []
-        if 1 < workers <= len(avail):
+        if PIN_WORKERS and 1 < workers <= len(avail):
             cores = ctx.Queue()
             for k in range(workers):
                 cores.put(avail[k % len(avail)])
