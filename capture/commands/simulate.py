@@ -15,6 +15,8 @@ examples:
   capture simulate --out data/hot-sim --sequences 100 --frames 60 --workers 2
   capture simulate --out /tmp/t --categories sponge,plasticine --sequences 4 --frames 50
   capture simulate --out /tmp/fast --sequences 20 --no-depth --occupancy-points 0
+  capture simulate --out /tmp/oracle --sequences 4 --sensor ideal --grasp simple
+  capture simulate --out /tmp/hot-like --sequences 6 --camera photoneo
 """
 
 
@@ -33,8 +35,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--views", type=int, default=1, help="camera views (DepthNNN) per sequence")
-    p.add_argument("--resolution", default="640x400",
-                   help="depth image WIDTHxHEIGHT (default 640x400, OAK-like)")
+    p.add_argument("--grasp", default="rich",
+                   help="grasp model: 'rich' (per-joint synergies and noise, fingers touching "
+                        "with tips, pads or proximal phalanges, fingers that take no part; "
+                        "default) or 'simple' (every finger flexes until contact)")
+    p.add_argument("--hand-shape", type=float, default=0.0, metavar="S",
+                   help="hand shape variation per sequence, S x the population std of size and "
+                        "finger length (default 0: the mean hand, which HOT's 'mano' rows assume;"
+                        " the shape is stored as 'betas')")
+    p.add_argument("--camera", default="oak",
+                   help="depth camera model: 'oak' (stereo: depth error growing with z^2 from "
+                        "the disparity quantisation, flying pixels at edges, occlusion holes, "
+                        "dropout; default) or 'photoneo' (structured light as in HOT: sub-mm "
+                        "noise, projector shadows)")
+    p.add_argument("--resolution", default=None,
+                   help="depth image WIDTHxHEIGHT (default: the camera's, oak 640x400, "
+                        "photoneo 1032x772)")
     p.add_argument("--occupancy-points", type=int, default=100000,
                    help="occupancy samples per frame (default 100000 as HOT; 0 = none)")
     p.add_argument("--no-depth", action="store_true",
@@ -46,6 +62,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--protocol", choices=("hot", "full"), default="hot",
                    help="phase layout: 'hot' = the HOT dataset's (short approach, grasp, squeeze, "
                         "hold; no release; default), 'full' = also a long approach and a release")
+    p.add_argument("--sensor", default="realistic",
+                   help="tactile sensor model: 'realistic' (glove misregistration, crosstalk, "
+                        "noise floor, faults, saturation, hysteresis, drift, lag, read through "
+                        "the calibration; fitted to the real HOT sample; default) or 'ideal' "
+                        "(the original near-oracle, for tests); docs/simulator.md")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -54,10 +75,13 @@ def run(args: argparse.Namespace) -> int:
 
     from capture.cli import CommandError
 
-    try:
-        w, h = (int(x) for x in args.resolution.lower().split("x"))
-    except ValueError:
-        raise CommandError(f"--resolution must be WIDTHxHEIGHT, got {args.resolution!r}") from None
+    w = h = None
+    if args.resolution is not None:
+        try:
+            w, h = (int(x) for x in args.resolution.lower().split("x"))
+        except ValueError:
+            raise CommandError(f"--resolution must be WIDTHxHEIGHT, got {args.resolution!r}") \
+                from None
     if args.workers < 1:
         raise CommandError("--workers must be >= 1")
     if args.fps <= 0:
@@ -71,7 +95,8 @@ def run(args: argparse.Namespace) -> int:
         cfg = SimConfig(categories=args.categories, sequences=args.sequences, frames=args.frames,
                         seed=args.seed, views=args.views, depth=not args.no_depth, width=w,
                         height=h, occupancy_points=args.occupancy_points,
-                        protocol=args.protocol)
+                        protocol=args.protocol, sensor=args.sensor, camera=args.camera,
+                        grasp=args.grasp, hand_shape=args.hand_shape)
     except ValueError as e:
         raise CommandError(str(e)) from None
     from tqdm import tqdm

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .objects import CATEGORIES, make_object, sample_surface
+from .sensor import SENSORS, SensorConfig
 
 PC_PLY_POINTS = 10000
 
@@ -28,15 +29,29 @@ class SimConfig:
     seed: int = 0
     views: int = 1
     depth: bool = True
-    width: int = 640
-    height: int = 400
+    width: int | None = None        # depth image size; None = the camera model's (oak 640x400)
+    height: int | None = None
     occupancy_points: int = 100000
     objects_per_category: int = 5
     hand: str = "vitam-hand"
     protocol: str = "hot"           # phase layout (recon.sim.grasp.PROTOCOLS)
+    sensor: SensorConfig | str = "realistic"   # tactile sensor model (recon.sim.sensor)
+    camera: str = "oak"             # depth camera model (recon.sim.camera.CAMERAS_NAMES)
+    grasp: str = "rich"             # grasp model (recon.sim.grasp.GRASPS)
+    hand_shape: float = 0.0         # hand shape variation, x grasp.SHAPE_STD (0 = the mean hand)
 
     def __post_init__(self) -> None:
-        from .grasp import PROTOCOLS
+        from .grasp import GRASPS, PROTOCOLS
+
+        if self.grasp not in GRASPS:
+            raise ValueError(f"--grasp must be one of {', '.join(GRASPS)}, got {self.grasp!r}")
+
+        if isinstance(self.sensor, str):
+            self.sensor = SensorConfig(model=self.sensor)
+        elif isinstance(self.sensor, dict):      # from a stored sim.json
+            self.sensor = SensorConfig(**self.sensor)
+        if not isinstance(self.sensor, SensorConfig):
+            raise ValueError(f"sensor must be one of {', '.join(SENSORS)} or a SensorConfig")
 
         if self.protocol not in PROTOCOLS:
             raise ValueError(f"--protocol must be one of {', '.join(PROTOCOLS)}, got "
@@ -51,8 +66,17 @@ class SimConfig:
             raise ValueError("--frames must be between 2 and 1000 (HOT-like sequences use 50-100)")
         if self.views < 1:
             raise ValueError("--views must be >= 1")
+        if not 0 <= self.hand_shape <= 3:
+            raise ValueError("--hand-shape must be between 0 and 3")
         if self.occupancy_points < 0:
             raise ValueError("--occupancy-points must be >= 0")
+        from .camera import camera_preset
+
+        preset = camera_preset(self.camera)          # validates the name
+        if (self.width is None) != (self.height is None):
+            raise ValueError("give both camera width and height, or neither")
+        if self.width is None:
+            self.width, self.height = preset.width, preset.height
         if self.width < 16 or self.height < 16:
             raise ValueError("camera resolution must be at least 16 x 16")
 
@@ -121,13 +145,21 @@ def run_job(job: Job, cfg: SimConfig, out: Path, rig=None) -> dict:
 
     t0 = time.perf_counter()
     rig = rig or get_rig(cfg.hand)
+    betas = np.zeros(10)
+    if cfg.hand_shape > 0:
+        # this sequence's hand: its own rng stream, so the grasp draws do not move
+        from .grasp import HandRig, draw_shape
+
+        betas = draw_shape(np.random.default_rng([cfg.seed, 7, job.index]), cfg.hand_shape)
+        rig = HandRig(rig.model, rig.anchors.shape[1], shape=betas)
     obj, pc_ply = object_for(cfg, job.category, job.obj_index)
     rng = np.random.default_rng([cfg.seed, 2, job.index])
-    plan, frames = simulate_sequence(obj, rig, rng, cfg.frames, protocol=cfg.protocol)
+    plan, frames = simulate_sequence(obj, rig, rng, cfg.frames, protocol=cfg.protocol,
+                                     sensor=cfg.sensor, grasp=cfg.grasp)
     t_sim = time.perf_counter() - t0
     c, s = normalisation(pc_ply)
     lay = default_layout()
-    ccfg = cam_mod.CameraConfig(width=cfg.width, height=cfg.height)
+    ccfg = cam_mod.camera_preset(cfg.camera, cfg.width, cfg.height)
     palm_grasp = plan.approach_dir * 0.06
     cams = [cam_mod.random_camera(np.random.default_rng([cfg.seed, 3, job.index, v]),
                                   0.5 * palm_grasp, ccfg, avoid_dir=plan.approach_dir)
@@ -147,6 +179,7 @@ def run_job(job: Job, cfg: SimConfig, out: Path, rig=None) -> dict:
         "units": {"hot_pressure_ref_pa": HOT_PRESSURE_REF_PA, "force_scale": FORCE_SCALE,
                   "skin_tol_m": SKIN_TOL_M},
         "phases": [f.phase for f in frames],
+        "hand_betas": betas,
     })
     t_io = t_depth = t_occ = 0.0
     max_pen = 0.0
@@ -175,7 +208,9 @@ def run_job(job: Job, cfg: SimConfig, out: Path, rig=None) -> dict:
                 occ_p, distance_upper_bound=0.003 / s)
             contact = np.isfinite(dd).astype(np.float64)
         rows = world_params_to_hot(f.pose, f.trans)
-        raw = raw_counts(force, frng)
+        # realistic: the sensor made the raw counts and read `force` back from them; ideal: raw
+        # counts are made from `force` (the original order of random draws)
+        raw = f.force_raw if f.force_raw is not None else raw_counts(force, frng)
         for v, cm in enumerate(cams):
             tb = time.perf_counter()
             if cfg.depth:
@@ -197,7 +232,8 @@ def run_job(job: Job, cfg: SimConfig, out: Path, rig=None) -> dict:
                 extra_pts={"contact_hand": contact_hand, "joints": (f.joints - c) / s,
                            "taxels": (f.taxels - c) / s,
                            "region_force": lay.region_means(force),
-                           "pose": f.pose, "trans": f.trans, "obj_translation": f.obj_translation,
+                           "pose": f.pose, "trans": f.trans, "betas": betas,
+                           "obj_translation": f.obj_translation,
                            "penetration": np.float64(f.penetration)})
             t_io += time.perf_counter() - tb
     return {"index": job.index, "category": obj.category, "object": obj.name,
@@ -208,14 +244,34 @@ def run_job(job: Job, cfg: SimConfig, out: Path, rig=None) -> dict:
 
 
 _WORKER = {}
+PIN_WORKERS = __import__("os").environ.get("VITAM_SIM_PIN", "1") != "0"
+"""Pin each worker process to its own core (see ``_init_worker``); VITAM_SIM_PIN=0 turns it
+off (on a machine shared with other jobs a pinned worker cannot move off a busy core)."""
+
+THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+              "NUMEXPR_NUM_THREADS", "VECLIB_MAXIMUM_THREADS", "TBB_NUM_THREADS")
+"""Thread-pool sizes set to 1 in worker processes: each worker is one core's worth of work, and
+torch, OpenBLAS and Open3D's (Embree/TBB, OpenMP) pools would otherwise each start a thread per
+core in every worker and fight over the cores (2 workers were slower than 1 on 2 cores)."""
 
 
-def _init_worker(cfg: SimConfig, out: str) -> None:
+def _init_worker(cfg: SimConfig, out: str, cores=None) -> None:
+    import os
+
+    if cores is not None:
+        # one core per worker: Open3D's TBB pool sizes itself from the affinity mask, and
+        # nothing else limits it
+        try:
+            core = cores.get(timeout=10)
+            os.sched_setaffinity(0, {core})
+        except Exception:  # noqa: BLE001 - no affinity support / queue trouble: run unpinned
+            pass
     try:
         import torch
 
         torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover
+        torch.set_num_interop_threads(1)
+    except (ImportError, RuntimeError):  # pragma: no cover - interop threads already started
         pass
     _WORKER["cfg"], _WORKER["out"] = cfg, Path(out)
     get_rig(cfg.hand)
@@ -244,15 +300,43 @@ def generate(out: str | Path, cfg: SimConfig, workers: int = 1, progress=None) -
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
+        import os
+
         ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
-                                 initargs=(cfg, str(out))) as ex:
-            futs = [ex.submit(_work, j) for j in todo]
-            for fu in as_completed(futs):
-                r = fu.result()
-                results.append(r)
-                if progress:
-                    progress(r)
+        cores = None
+        try:
+            avail = sorted(os.sched_getaffinity(0))
+        except AttributeError:  # pragma: no cover - not Linux
+            avail = []
+        if PIN_WORKERS and 1 < workers <= len(avail):
+            cores = ctx.Queue()
+            for k in range(workers):
+                cores.put(avail[k % len(avail)])
+        # spawned workers inherit the environment: single-threaded pools from the start
+        saved = {k: os.environ.get(k) for k in THREAD_ENV}
+        os.environ.update({k: "1" for k in THREAD_ENV})
+        try:
+            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                                     initializer=_init_worker,
+                                     initargs=(cfg, str(out), cores)) as ex:
+                futs = [ex.submit(_work, j) for j in todo]     # starts the workers
+                for k, v in saved.items():        # the parent's own environment as it was
+                    if v is None:
+                        os.environ.pop(k, None)
+                    else:
+                        os.environ[k] = v
+                saved = {}
+                for fu in as_completed(futs):
+                    r = fu.result()
+                    results.append(r)
+                    if progress:
+                        progress(r)
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
     results.sort(key=lambda r: r["index"])
     entries: dict[str, list[tuple[str, str]]] = {}
     for r in results:

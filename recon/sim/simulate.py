@@ -2,10 +2,17 @@
 
 Everything here is in the object frame (metres) until ``FrameGT``: its world-frame arrays add the
 rigid lift of hand and object (world = object frame + (0, 0, lift)). The force model:
-taxel pressure p (Pa, Hertz, contact.taxel_pressures) -> HOT normalised pressure p / 17 MPa ->
-sensor model (5 % multiplicative noise, 2e-4 detection threshold) -> ``force``; calibration force
-units = HOT units x ``FORCE_SCALE`` -> inverse block calibration -> raw ADC counts with
-+-1.5 count Gaussian ADC noise -> ``force_raw``.
+taxel pressure p (Pa, Hertz, contact.taxel_pressures, at the skin patch each taxel really sits
+on) -> HOT normalised pressure p / 17 MPa (``force_gt``) -> the tactile sensor model
+(``sensor.SensorConfig``):
+
+- ``realistic`` (default): misregistered glove, fabric thickness, gain, hysteresis, lag,
+  row/column crosstalk, drift, noise floor, saturation, dead/stuck taxels, then calibration
+  force units = HOT units x ``FORCE_SCALE`` -> inverse block calibration -> raw ADC counts with
+  ADC noise (``force_raw``) -> back through the calibration -> ``force`` (recon.sim.sensor).
+- ``ideal``: 5 % multiplicative noise, 2e-4 detection threshold -> ``force``; ``force_raw`` is
+  made from it afterwards (``raw_counts``, +-1.5 count ADC noise). The original model, kept bit
+  for bit for tests.
 """
 from __future__ import annotations
 
@@ -15,9 +22,10 @@ import numpy as np
 
 from . import contact as C
 from .deform import ObjectState, contact_modulus, hertz_depth, object_share
-from .grasp import FINGERS, GraspPlan, HandRig, _ease, axis_angle_to_matrix, grasp_rotation, \
-    make_plan, matrix_to_axis_angle
+from .grasp import FINGERS, GRASPS, GraspPlan, HandRig, _ease, axis_angle_to_matrix, \
+    enrich_plan, grasp_rotation, make_plan, matrix_to_axis_angle
 from .objects import SimObject
+from .sensor import SensorConfig
 
 FORCE_SCALE = 1.0e3
 """Calibration force units per HOT normalised-pressure unit: HOT 0.015 -> 15 units, just below
@@ -44,6 +52,7 @@ class FrameGT:
     force: np.ndarray           # (456,) HOT units, with the sensor model
     penetration: float          # max GT hand-vertex depth inside the object (m)
     phase: str
+    force_raw: np.ndarray | None = None   # (24, 48) uint16 ADC counts (realistic sensor only)
 
 
 class HandSolver:
@@ -71,7 +80,8 @@ class HandSolver:
         self.centre = np.array([0.0, 0.0, plan.height])
 
     def pose(self, R: np.ndarray, s: np.ndarray) -> np.ndarray:
-        return np.concatenate([matrix_to_axis_angle(R), self.rig.finger_pose(s, self.plan.base_pose)])
+        return np.concatenate([matrix_to_axis_angle(R),
+                               self.rig.finger_pose(s, self.plan.base_pose, self.plan.joint_gain)])
 
     def posed(self, R, s, trans):
         out = self.rig.forward(self.pose(R, s)[None], np.asarray(trans)[None])
@@ -124,7 +134,7 @@ class HandSolver:
         def overlaps(S):                      # S (B, 5) -> (B, 5) max overlap per finger
             poses = np.repeat(base[None], len(S), 0)
             for k in range(len(S)):
-                poses[k, 3:] = self.rig.finger_pose(S[k], self.plan.base_pose)
+                poses[k, 3:] = self.rig.finger_pose(S[k], self.plan.base_pose, self.plan.joint_gain)
             V = self.rig.forward(poses, np.repeat(np.asarray(trans)[None], len(S), 0))["vertices"]
             dep = q.depth(V)
             return np.stack([dep[:, ix].max(1) for ix in self.finger_idx], 1)
@@ -151,12 +161,36 @@ class HandSolver:
 
 
 def simulate_sequence(obj: SimObject, rig: HandRig, rng: np.random.Generator, n_frames: int,
-                      plan: GraspPlan | None = None, protocol: str = "hot"
+                      plan: GraspPlan | None = None, protocol: str = "hot",
+                      sensor: SensorConfig = SensorConfig(), grasp: str = "rich"
                       ) -> tuple[GraspPlan, list[FrameGT]]:
     """Simulate one grasp of ``obj``. Returns the plan and the per-frame ground truth.
 
-    ``protocol``: the phase layout of a drawn plan (recon.sim.grasp.PROTOCOLS)."""
-    plan = plan or make_plan(obj, rng, n_frames, protocol)
+    ``protocol``: the phase layout of a drawn plan (recon.sim.grasp.PROTOCOLS); ``sensor``: the
+    tactile sensor model (``recon.sim.sensor``; ``IDEAL`` = the original output bit for bit, with
+    ``grasp="simple"``); ``grasp``: "rich" (synergies, per-joint noise, passive fingers;
+    ``grasp.enrich_plan``) or "simple" (every finger flexes until contact)."""
+    if grasp not in GRASPS:
+        raise ValueError(f"--grasp must be one of {', '.join(GRASPS)}, got {grasp!r}")
+    if plan is None:
+        plan = make_plan(obj, rng, n_frames, protocol)
+        if grasp == "rich":
+            enrich_plan(plan, rng)
+    anchors, margin, glove = rig.anchors, 0.0, None
+    if not sensor.ideal:
+        # the glove of this sequence: drawn after the plan, so the grasp is the same for every
+        # sensor model with the same rng
+        from drivers.glove_layout import default_layout
+
+        from . import sensor as S
+
+        lay = default_layout()
+        groups = S.region_groups(lay)
+        glove = S.draw_glove(sensor, rng, lay.n_taxels)
+        where = S.misregister(rig.rest_taxels, groups, glove.offsets, glove.twists)
+        anchors = S.skin_anchors(rig.rest_vertices, where, rig.anchors.shape[1], rig.tree)
+        glove.extra["rest_positions"] = where
+        margin = S.standoff(sensor, groups)
     state = ObjectState(obj)
     solver = HandSolver(rig, plan, state)
     d = plan.approach_dir
@@ -186,6 +220,10 @@ def simulate_sequence(obj: SimObject, rig: HandRig, rng: np.random.Generator, n_
             if s_contact is None:   # the reference (rest shape) does not change: solve once
                 s_touch, touching = solver.solve_fingers(q, R, trans, np.full(5, 3e-4), s_open)
                 s_contact = np.where(touching, s_touch, 0.85)
+                if plan.active is not None:
+                    # passive fingers stop short of the object
+                    hov = s_open + plan.hover * (s_contact - s_open)
+                    s_contact = np.where(plan.active, s_contact, hov)
             s = s_open.copy()
             for k, fi in enumerate(plan.close_order):
                 start = 0.6 * k / 5
@@ -200,6 +238,9 @@ def simulate_sequence(obj: SimObject, rig: HandRig, rng: np.random.Generator, n_
             trans = solver.wrist(R, lam, np.zeros(3), s_last)
             floor = s_contact if s_contact is not None else s_open
             s, _ = solver.solve_fingers(q, R, trans, np.maximum(e * solver.u_max, 3e-4), floor)
+            if plan.active is not None and s_contact is not None:
+                # passive fingers keep hovering (never deeper than the solver allows)
+                s = np.where(plan.active, s, np.minimum(s, s_contact))
         elif phase == "hold":
             if held is None:
                 held = (R, trans, s_last.copy())
@@ -230,16 +271,28 @@ def simulate_sequence(obj: SimObject, rig: HandRig, rng: np.random.Generator, n_
             if phase == "hold":
                 held = (R, trans, s)
         q_now = C.MeshQuery(state.vertices, faces) if state.deformable else q
-        pressure = C.taxel_pressures(state, q, V, rig.anchors, rig.radii, q_now)
+        pressure = C.taxel_pressures(state, q, V, anchors, rig.radii, q_now, extra_margin=margin)
         hot = pressure / C.HOT_PRESSURE_REF_PA
-        meas = hot * (1.0 + FORCE_NOISE * rng.normal(size=hot.shape))
-        meas = np.where(meas > FORCE_THRESHOLD, meas, 0.0)
+        if sensor.ideal:
+            meas = hot * (1.0 + FORCE_NOISE * rng.normal(size=hot.shape))
+            meas = np.where(meas > FORCE_THRESHOLD, meas, 0.0)
+        else:
+            meas = None        # the realistic sensor sees the whole sequence (lag, hysteresis)
         lift_v = np.array([0.0, 0.0, lift])
         frames.append(FrameGT(
             pose=solver.pose(R, s), trans=trans + lift_v, hand_vertices=V + lift_v,
             joints=out["joints"] + lift_v, taxels=out["taxels"] + lift_v,
             obj_vertices=state.vertices + lift_v, obj_translation=lift_v, pressure=pressure,
             force_gt=hot, force=meas, penetration=pen, phase=phase))
+    if glove is not None:
+        from drivers.glove_layout import default_layout
+
+        from .sensor import measure
+
+        force, raw = measure(np.stack([f.force_gt for f in frames]), glove, sensor, rng,
+                             default_layout(), scale=FORCE_SCALE)
+        for f, fo, r in zip(frames, force, raw):
+            f.force, f.force_raw = fo, r
     return plan, frames
 
 

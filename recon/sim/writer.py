@@ -19,9 +19,12 @@ from drivers.glove_layout import default_layout
 from drivers.hot import write_frame, write_splits
 
 EXTRA_POINTCLOUD_KEYS = {
-    "force_raw": "(24,48) uint16 raw ADC counts of `force` through the inverse default "
-                 "calibration (calibration force = HOT units x 1e3) with ADC noise",
-    "force_gt": "(24,48) float64 noise-free HOT normalised pressure",
+    "force_raw": "(24,48) uint16 raw ADC counts through the inverse default calibration "
+                 "(calibration force = HOT units x 1e3) with ADC noise; realistic sensor: "
+                 "`force` is read back from it (recon.sim.sensor.from_raw), ideal: made from "
+                 "`force`",
+    "force_gt": "(24,48) float64 noise-free HOT normalised pressure at the skin patch each "
+                "taxel really sits on (before the sensor model)",
     "camera_K": "(3,3) float64 pinhole intrinsics, pixels",
     "camera_size": "(2,) int32 image width, height",
     "camera_T_cw": "(4,4) float64 world -> camera extrinsics, metres (world = the frame of "
@@ -36,6 +39,8 @@ EXTRA_POINTS_KEYS = {
     "region_force": "(22,) float64 per-region mean of `force` (M_j), HOT units",
     "pose": "(48,) float64 hand-model pose in the world frame (global rotation first)",
     "trans": "(3,) float64 hand-model translation, metres, world",
+    "betas": "(10,) float64 hand-model shape (built-in: beta0 size, beta1 finger length; 0 = "
+             "the mean hand, as `mano` assumes)",
     "obj_translation": "(3,) float64 rigid translation of the object (lift), metres",
     "penetration": "() float64 max depth of GT hand vertices inside the object, metres",
 }
