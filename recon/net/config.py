@@ -1,0 +1,188 @@
+"""Configuration of the tracking network (``NetConfig``), stored verbatim with checkpoints.
+
+Two presets: ``NetConfig.paper()`` (the paper's sizes: N = 1024 points, volume D = 64,
+point features d = 128, disparity features d' = 64; needs a GPU to train) and
+``NetConfig.cpu()`` (the shipped default, small enough for a 2-core CPU). Lengths are metres.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields, replace
+
+PLANES = ("triplane", "volume")
+
+
+@dataclass
+class LossWeights:
+    """The paper's loss weights: L = lambda_f L_flow + lambda_S L_SDF + lambda_H L_Hand +
+    lambda_C L_C."""
+
+    flow: float = 0.01
+    sdf: float = 0.5
+    hand: float = 1.0
+    contact: float = 0.05
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not v >= 0 or v != v \
+                    or v == float("inf"):
+                raise ValueError(f"loss weight {f.name} must be a finite number >= 0, got {v!r}")
+
+
+@dataclass
+class NetConfig:
+    """Sizes and settings of the tracking net. Validated on construction (ValueError naming the
+    field). Lengths in metres, in the input frame (the cloud's centroid, axes of the camera /
+    world frame the points come in; never a ground-truth frame)."""
+
+    n_points: int = 1024
+    """N: points sampled (farthest-point sampling) from the depth cloud per frame."""
+    feat_dim: int = 128
+    """d: per-point feature size of the backbone."""
+    disp_dim: int = 64
+    """d': disparity feature size of the flow module."""
+    grid: int = 64
+    """D: resolution of the feature planes (tri-plane) / volume the object decoder scatters to."""
+    planes: str = "triplane"
+    """'triplane' (three D x D planes, 2-D U-Net: CPU-friendly) or 'volume' (paper: D^3, 3-D
+    U-Net; not implemented yet)."""
+    sa_npoints: tuple = (512, 128, 32)
+    """Centroids per set-abstraction level (3 levels, as in the paper)."""
+    sa_k: tuple = (16, 16, 16)
+    """Neighbours grouped per set-abstraction level."""
+    sa_radius: tuple = (0.02, 0.04, 0.08)
+    """Ball radius (m) per level: neighbours beyond it are replaced by the nearest one."""
+    sa_dims: tuple = (64, 128, 256)
+    """Feature width after each set-abstraction level."""
+    flow_k: int = 16
+    """Neighbours in frame t matched for each coarse point of frame t-1 (flow module)."""
+    flow_level: int = 1
+    """Set-abstraction level (1-based) at which flow is matched (coarse level)."""
+    heads: int = 4
+    """Attention heads in the fusion transformer."""
+    fusion_layers: int = 1
+    """Self-attention + cross-attention blocks in the fusion module."""
+    unet_depth: int = 3
+    """Down/up-sampling steps of the tri-plane U-Net."""
+    decoder_hidden: int = 128
+    """Hidden width of the 5-layer SDF MLP."""
+    decoder_layers: int = 5
+    """Layers of the SDF MLP (paper: 5)."""
+    n_keypoints: int = 21
+    """Hand keypoints voted for (MANO order, recon.hand.KEYPOINT_NAMES)."""
+    half_extent: float = 0.25
+    """Half side (m) of the cube, centred on the input cloud's centroid, that the object
+    decoder covers."""
+    sdf_samples: int = 2048
+    """M: SDF sample positions per frame during training (paper: 2048)."""
+    contact_lc: float = 0.003
+    """l_c (m): SDF samples within this distance of an active taxel are 'in contact'."""
+    contact_threshold: float = 0.05
+    """Force (N) above which a taxel counts as active."""
+    ik_iterations: int = 30
+    """Gauss-Newton / Adam iterations of the inverse kinematics after the analytic start."""
+    tactile: bool = True
+    """Feed the tactile array (22 region forces M_j) to the net."""
+    loss: LossWeights = field(default_factory=LossWeights)
+    lr: float = 1e-4
+    """Adam learning rate (paper: 1e-4)."""
+    batch_size: int = 6
+    """Training batch (paper: 6)."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.loss, dict):
+            self.loss = LossWeights(**self.loss)
+        for name in ("sa_npoints", "sa_k", "sa_radius", "sa_dims"):
+            setattr(self, name, tuple(getattr(self, name)))
+        self.validate()
+
+    def validate(self) -> "NetConfig":
+        """Check every field (ValueError with one line naming it); returns self."""
+        ints = ("n_points", "feat_dim", "disp_dim", "grid", "flow_k", "flow_level", "heads",
+                "fusion_layers", "unet_depth", "decoder_hidden", "decoder_layers", "n_keypoints",
+                "sdf_samples", "ik_iterations", "batch_size")
+        for name in ints:
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < (0 if name == "ik_iterations"
+                                                                     else 1):
+                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        for name in ("half_extent", "contact_lc", "lr"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not 0 < v < float("inf"):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        if not 0 <= self.contact_threshold < float("inf"):
+            raise ValueError("contact_threshold must be finite and >= 0")
+        if self.planes not in PLANES:
+            raise ValueError(f"planes must be one of {PLANES}, got {self.planes!r}")
+        levels = (self.sa_npoints, self.sa_k, self.sa_radius, self.sa_dims)
+        if len({len(x) for x in levels}) != 1 or not self.sa_npoints:
+            raise ValueError("sa_npoints, sa_k, sa_radius and sa_dims need one entry per level")
+        n = self.n_points
+        for m in self.sa_npoints:
+            if not isinstance(m, int) or not 1 <= m <= n:
+                raise ValueError("sa_npoints must decrease from <= n_points, each >= 1")
+            n = m
+        if min(self.sa_k) < 1 or min(self.sa_radius) <= 0 or min(self.sa_dims) < 1:
+            raise ValueError("sa_k >= 1, sa_radius > 0 and sa_dims >= 1 required")
+        if not 1 <= self.flow_level <= len(self.sa_npoints):
+            raise ValueError(f"flow_level must be within 1..{len(self.sa_npoints)}")
+        if self.feat_dim % self.heads:
+            raise ValueError("feat_dim must be divisible by heads")
+        if self.grid % (2 ** self.unet_depth):
+            raise ValueError("grid must be divisible by 2**unet_depth")
+        if self.decoder_layers < 2:
+            raise ValueError("decoder_layers must be >= 2")
+        return self
+
+    # presets -------------------------------------------------------------------------------
+    @classmethod
+    def paper(cls, **kw) -> "NetConfig":
+        """The paper's sizes (N 1024, D 64, d 128, d' 64, batch 6, lr 1e-4); needs a GPU."""
+        return replace(cls(), **kw)
+
+    @classmethod
+    def cpu(cls, **kw) -> "NetConfig":
+        """The shipped CPU default: N 512, tri-plane D 32, d 64, d' 32."""
+        base = cls(n_points=512, feat_dim=64, disp_dim=32, grid=32, sa_npoints=(256, 64, 16),
+                   sa_k=(16, 16, 8), sa_dims=(32, 64, 128), flow_k=8, heads=4,
+                   decoder_hidden=64, unet_depth=2, sdf_samples=1024, batch_size=4, lr=5e-4)
+        return replace(base, **kw)
+
+    @classmethod
+    def tiny(cls, **kw) -> "NetConfig":
+        """For tests: a few hundred points, D 8, d 16."""
+        base = cls(n_points=128, feat_dim=16, disp_dim=8, grid=8, sa_npoints=(64, 32, 8),
+                   sa_k=(8, 8, 4), sa_dims=(16, 16, 32), flow_k=4, heads=2, decoder_hidden=16,
+                   unet_depth=1, sdf_samples=64, batch_size=2, ik_iterations=5)
+        return replace(base, **kw)
+
+    @classmethod
+    def preset(cls, name: str) -> "NetConfig":
+        """'paper', 'cpu' or 'tiny'."""
+        if name not in ("paper", "cpu", "tiny"):
+            raise ValueError(f"unknown net config {name!r} (use 'paper' or 'cpu')")
+        return getattr(cls, name)()
+
+    # serialisation ------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        """Every field as plain values (JSON-ready)."""
+        d = asdict(self)
+        for k, v in d.items():
+            if isinstance(v, tuple):
+                d[k] = list(v)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "NetConfig":
+        """The config ``to_dict`` (or its JSON round trip) describes; unknown keys are an error."""
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown net setting(s): {', '.join(unknown)}")
+        kw = dict(d)
+        if isinstance(kw.get("loss"), dict):
+            lw = {f.name for f in fields(LossWeights)}
+            bad = sorted(set(kw["loss"]) - lw)
+            if bad:
+                raise ValueError(f"unknown loss weight(s): {', '.join(bad)}")
+        return cls(**kw)
