@@ -62,7 +62,7 @@ def knn(query: torch.Tensor, ref: torch.Tensor, k: int) -> torch.Tensor:
     with torch.no_grad():
         if k > ref.shape[1]:
             raise ValueError(f"k = {k} exceeds the {ref.shape[1]} reference points")
-        d = torch.cdist(query, ref)
+        d = torch.cdist(query, ref, compute_mode="donot_use_mm_for_euclid_dist")
         return d.topk(k, dim=-1, largest=False).indices
 
 
