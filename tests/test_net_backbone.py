@@ -77,3 +77,12 @@ def test_precomputed_numpy_indices_give_the_same_output_and_batch_items_are_inde
     assert torch.allclose(f_self, f_pre, atol=1e-12)
     f0, _, _ = net(x[:1])
     assert torch.allclose(f0[0], f_self[0], atol=1e-12)
+
+
+def test_features_are_translation_invariant():
+    cfg = NetConfig.tiny()
+    net = _net(cfg).double()
+    x = _cloud(2, cfg.n_points, seed=9).double()
+    f, _, _ = net(x)
+    g, _, _ = net(x + torch.tensor([0.3, -1.2, 0.7], dtype=torch.float64))
+    assert torch.allclose(f, g, atol=1e-9)

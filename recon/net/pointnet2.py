@@ -204,7 +204,9 @@ class FeaturePropagation(nn.Module):
 
 class PointNet2(nn.Module):
     """3 SA + 3 FP levels (the paper's backbone I): (B, N, 3) points (+ (B, N, C) input
-    features) -> (B, N, out_dim) per-point features. ``forward`` also returns the SA levels
+    features) -> (B, N, out_dim) per-point features. Only relative coordinates enter (local
+    group coordinates, interpolation distances), so the features do not change when the cloud
+    is translated: they can be computed in any frame and cached from one frame to the next. ``forward`` also returns the SA levels
     [(xyz, features)] from fine to coarse, the flow module matches at one of them."""
 
     def __init__(self, in_dim: int, out_dim: int, npoints, ks, radii, dims):
@@ -218,8 +220,7 @@ class PointNet2(nn.Module):
         self.fp = nn.ModuleList()
         skips = [in_dim] + list(dims[:-1])
         for i in reversed(range(len(dims))):
-            self.fp.append(FeaturePropagation(d, skips[i] + (3 if i == 0 else 0),
-                                              out_dim if i == 0 else dims[i - 1]))
+            self.fp.append(FeaturePropagation(d, skips[i], out_dim if i == 0 else dims[i - 1]))
             d = out_dim if i == 0 else dims[i - 1]
 
     @classmethod
@@ -244,8 +245,5 @@ class PointNet2(nn.Module):
         for j, fp in enumerate(self.fp):
             i = len(self.sa) - 1 - j                     # propagate from level i+1 to level i
             fine_xyz, fine_f = levels[i]
-            skip = fine_f
-            if i == 0:
-                skip = xyz if fine_f is None else torch.cat([xyz, fine_f], dim=-1)
-            f = fp(fine_xyz, skip, levels[i + 1][0], f, used[i].up)
+            f = fp(fine_xyz, fine_f, levels[i + 1][0], f, used[i].up)
         return f, levels[1:], used
