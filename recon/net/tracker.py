@@ -1,0 +1,138 @@
+"""``Tracker``: the net as a per-frame tracker, with the previous frame's features cached (one
+backbone pass per frame).
+
+    from recon.net.tracker import Tracker, load
+    tracker = load()                 # the shipped checkpoint (not shipped yet), or load(path)
+    tracker.reset()
+    pred = tracker.step(points, forces)    # points (n, 3) m, forces (24, 48) calibrated or None
+
+Points in metres in the camera / world frame they come in; every output is in that frame.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .hand_decoder import HandDecoder
+from .object_decoder import extract_mesh
+from .pointnet2 import fps_numpy
+
+SHIPPED = Path(__file__).with_name("data") / "vitam-net-cpu.safetensors"
+"""Where the shipped CPU checkpoint will live (package data; not trained yet)."""
+
+
+@dataclass
+class FramePrediction:
+    """One frame: sdf_grid (R, R, R) m over bounds ((3,), (3,)) m; mesh vertices (V, 3) m and
+    faces (F, 3); keypoints (21, 3) m (votes); pose (48,) axis-angle, trans (3,) m and vertices
+    (2608, 3) m of the hand model (IK of the votes); contact (T,) bool per glove taxel (active
+    taxels with a glove, the classifier at the taxels without); flow (N, 3) m at the previous
+    frame's points (the first frame after ``reset`` is matched against itself); timings ms per
+    stage (sample, backbone, net = flow + I' + fusion + decoders, mesh, hand = IK + skin +
+    contact; total)."""
+
+    sdf_grid: np.ndarray
+    bounds: tuple
+    mesh_vertices: np.ndarray
+    mesh_faces: np.ndarray
+    keypoints: np.ndarray
+    pose: np.ndarray
+    trans: np.ndarray
+    vertices: np.ndarray | None
+    contact: np.ndarray
+    flow: np.ndarray
+    timings: dict = field(default_factory=dict)
+
+
+def sample_points(points, n: int) -> np.ndarray:
+    """(n, 3) float32: farthest-point sample of a cloud with >= n points, or the cloud repeated
+    (deterministically) up to n points."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    p = p[np.isfinite(p).all(1)]
+    if len(p) == 0:
+        raise ValueError("empty point cloud")
+    if len(p) >= n:
+        return p[fps_numpy(p, n)].astype(np.float32)
+    return np.resize(p, (n, 3)).astype(np.float32)
+
+
+class Tracker:
+    """Stateful per-frame inference around a ``TrackingNet``."""
+
+    def __init__(self, net, hand=None, mesh_resolution: int | None = None,
+                 ik_iterations: int | None = None, with_mesh: bool = True):
+        from recon.hand import load as load_hand
+        self.net = net.eval()
+        self.cfg = net.cfg
+        self.hand = hand or load_hand()
+        self.mesh_resolution = mesh_resolution or self.cfg.grid
+        self.ik_iterations = self.cfg.ik_iterations if ik_iterations is None else ik_iterations
+        self.with_mesh = with_mesh
+        self._prev = None
+
+    def reset(self) -> None:
+        """Forget the previous frame (the next step has zero flow)."""
+        self._prev = None
+
+    @torch.no_grad()
+    def step(self, points, forces=None) -> FramePrediction:
+        """One frame: ``points`` (n, 3) m, ``forces`` (24, 48) / (456,) calibrated or None."""
+        t = {}
+        t0 = last = time.perf_counter()
+
+        def lap(name):
+            nonlocal last
+            now = time.perf_counter()
+            t[name] = now - last
+            last = now
+        x = torch.from_numpy(sample_points(points, self.cfg.n_points))[None]
+        lap("sample")
+        cur = self.net.encode(x)
+        lap("backbone")
+        prev = self._prev if self._prev is not None else cur
+        f = None if forces is None else torch.as_tensor(np.asarray(forces, np.float32))[None]
+        out = self.net(prev, cur, f)
+        self._prev = cur
+        lap("net")
+        grid, (lo, hi) = self.net.object.sdf_grid(out.planes, self.mesh_resolution)
+        c = out.centre[0].numpy().astype(np.float64)
+        bounds = (lo + c, hi + c)
+        g = grid[0].numpy()
+        verts, faces = extract_mesh(g, bounds) if self.with_mesh else (np.zeros((0, 3)), np.zeros((0, 3), np.int64))
+        lap("mesh")
+        kp = out.votes.keypoints
+        res, hv = HandDecoder.pose(self.hand, kp, self.ik_iterations, with_mesh=self.with_mesh)
+        tax = self.hand.forward(res.pose.to(self.hand.dtype), res.trans.to(self.hand.dtype),
+                                with_mesh=False).taxels
+        if forces is not None:
+            from .contact import active_taxels
+            contact = active_taxels(f, self.cfg.contact_threshold)[0].numpy()
+        else:
+            contact = (self.net.contact(tax.to(out.fused) - out.centre[:, None], out.fused,
+                                        cur.points - out.centre[:, None])[0] > 0).numpy()
+        lap("hand")
+        t["total"] = time.perf_counter() - t0
+        return FramePrediction(g, bounds, verts, faces, kp[0].numpy(), res.pose[0].numpy(),
+                               res.trans[0].numpy(), None if hv is None else hv[0].numpy(),
+                               contact, out.flow.flow[0].numpy(),
+                               {k: 1e3 * v for k, v in t.items()})
+
+    def predict_sequence(self, frames) -> list[FramePrediction]:
+        """Offline: reset, then ``step`` over (points, forces) pairs (not batched yet)."""
+        self.reset()
+        return [self.step(p, f) for p, f in frames]
+
+
+def load(path=None, **kw) -> Tracker:
+    """A ``Tracker`` over the checkpoint at ``path`` (default: the shipped one)."""
+    from .checkpoint import load_checkpoint
+    p = Path(path) if path is not None else SHIPPED
+    if not p.is_file():
+        raise FileNotFoundError(f"no tracking-net checkpoint at {p}" +
+                                (" (the CPU checkpoint is not trained / shipped yet)" if path is None else ""))
+    net, _, _ = load_checkpoint(p)
+    return Tracker(net, **kw)

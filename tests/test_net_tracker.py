@@ -1,0 +1,63 @@
+"""recon.net.checkpoint and recon.net.tracker: safetensors round trip, a tracking step."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from drivers.glove_spec import COLS, ROWS
+from recon.net.checkpoint import load_checkpoint, read_header, save_checkpoint
+from recon.net.config import NetConfig
+from recon.net.model import TrackingNet
+from recon.net.tracker import Tracker, load, sample_points
+
+
+def _net():
+    torch.manual_seed(0)
+    return TrackingNet(NetConfig.tiny()).eval()
+
+
+def test_checkpoint_round_trip_without_pickle(tmp_path):
+    net = _net()
+    p = save_checkpoint(tmp_path / "m.safetensors", net, {"epoch": 3, "iou": 0.5},
+                        extra={"step": torch.tensor([7])})
+    raw = p.read_bytes()
+    assert raw[8:9] == b"{"            # safetensors: 8-byte length, then a JSON header
+    net2, meta, extra = load_checkpoint(p)
+    assert meta == {"epoch": 3, "iou": 0.5} and int(extra["step"]) == 7
+    assert net2.cfg == net.cfg
+    for (k, a), (_, b) in zip(net.state_dict().items(), net2.state_dict().items()):
+        assert torch.equal(a, b), k
+    assert read_header(p)["version"] == 1
+    bad = tmp_path / "x.safetensors"
+    from safetensors.torch import save_file
+    save_file({"a": torch.zeros(1)}, str(bad))
+    with pytest.raises(ValueError, match="not a vitam-net"):
+        read_header(bad)
+    with pytest.raises(FileNotFoundError):
+        load(tmp_path / "missing.safetensors")
+
+
+def test_sample_points():
+    p = np.random.default_rng(0).random((500, 3))
+    s = sample_points(p, 64)
+    assert s.shape == (64, 3) and s.dtype == np.float32 and len(np.unique(s, axis=0)) == 64
+    assert sample_points(p[:10], 64).shape == (64, 3)
+    with pytest.raises(ValueError):
+        sample_points(np.full((4, 3), np.nan), 8)
+
+
+def test_tracker_steps_with_and_without_a_glove():
+    tr = Tracker(_net(), ik_iterations=2, mesh_resolution=8)
+    rng = np.random.default_rng(1)
+    cloud = rng.random((400, 3)) * 0.15 + [0.0, 0.1, 0.5]
+    a = tr.step(cloud, np.zeros((ROWS, COLS)))
+    assert a.flow.shape == (tr.cfg.n_points, 3)   # first frame: matched against itself
+    b = tr.step(cloud + [0.003, 0, 0], None)
+    assert b.keypoints.shape == (21, 3) and b.pose.shape == (48,) and b.vertices.shape[1] == 3
+    assert b.sdf_grid.shape == (8, 8, 8) and b.contact.shape == (456,)
+    assert {"backbone", "net", "mesh", "hand", "total"} <= set(b.timings)
+    assert min(b.timings.values()) >= 0 and b.timings["total"] >= b.timings["net"]
+    assert not a.contact.any()
+    tr.reset()
+    assert tr._prev is None
