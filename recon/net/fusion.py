@@ -9,7 +9,6 @@ each batch item is independent of the others. Points in metres.
 """
 from __future__ import annotations
 
-import torch
 from torch import nn
 
 
