@@ -1,0 +1,39 @@
+"""recon.net.train: a smoke run on two tiny sequences; the loss decreases; resume after an
+interruption gives the same next epoch as an uninterrupted run."""
+from __future__ import annotations
+
+import csv
+
+import pytest
+
+from recon.net.config import NetConfig
+from recon.net.train import TrainConfig, train
+
+
+@pytest.fixture(scope="module")
+def sim(tmp_path_factory):
+    from recon.sim.generate import SimConfig, generate
+    out = tmp_path_factory.mktemp("trainsim")
+    generate(out, SimConfig(categories=("box",), sequences=2, frames=2, seed=3, width=80,
+                            height=56, occupancy_points=500, protocol="full"), workers=1)
+    return out
+
+
+def _net():
+    return NetConfig.tiny(batch_size=2, lr=3e-3).to_dict()
+
+
+def test_training_lowers_the_loss_and_resume_continues_identically(sim, tmp_path):
+    full = train(TrainConfig(str(sim), str(tmp_path / "a"), _net(), epochs=3, seed=1))
+    losses = [r["loss"] for r in full.history]
+    assert len(losses) == 3 and losses[-1] < losses[0]
+    rows = list(csv.DictReader(open(tmp_path / "a" / "log.csv")))
+    assert [int(r["epoch"]) for r in rows] == [1, 2, 3]
+    # interrupted after 1 epoch, then resumed to 3
+    train(TrainConfig(str(sim), str(tmp_path / "b"), _net(), epochs=1, seed=1))
+    res = train(TrainConfig(str(sim), str(tmp_path / "b"), _net(), epochs=3, seed=1, resume=True))
+    assert [r["epoch"] for r in res.history] == [1, 2, 3]
+    for a, b in zip(full.history, res.history):
+        assert a["loss"] == pytest.approx(b["loss"], rel=1e-5, abs=1e-9)
+    with pytest.raises(ValueError):
+        TrainConfig(str(sim), str(tmp_path), "tiny", epochs=0)
