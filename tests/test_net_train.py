@@ -37,3 +37,14 @@ def test_training_lowers_the_loss_and_resume_continues_identically(sim, tmp_path
         assert a["loss"] == pytest.approx(b["loss"], rel=1e-5, abs=1e-9)
     with pytest.raises(ValueError):
         TrainConfig(str(sim), str(tmp_path), "tiny", epochs=0)
+
+
+def test_capture_train_command(sim, tmp_path):
+    from helpers import assert_one_line_error, run_capture
+    r = run_capture("train", "--data", str(sim), "--config", "tiny", "--epochs", "1",
+                    "--out", str(tmp_path / "run"), "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert "trained 1 epochs" in r.stdout and (tmp_path / "run" / "last.safetensors").is_file()
+    bad = run_capture("train", "--data", str(tmp_path / "nothing"), "--config", "tiny",
+                      "--out", str(tmp_path / "x"), "--quiet")
+    assert_one_line_error(bad)

@@ -1,0 +1,72 @@
+"""capture train: train the visual-tactile tracking net on HOT-layout data (docs/network.md)."""
+from __future__ import annotations
+
+import argparse
+
+from capture.args import integer
+
+NAME = "train"
+HELP = "train the visual-tactile tracking net (recon.net) on HOT-layout data"
+DESCRIPTION = """\
+Train the tracking net on the train split (ROOT/*/train.lst) of a HOT-layout directory, e.g.
+the output of `capture simulate`; validate on the val split after every epoch. Writes
+OUT/log.csv and OUT/last.safetensors (safetensors + JSON config, never pickle) every epoch;
+--resume continues from OUT/last.safetensors after an interruption. Seeded and deterministic
+on the CPU.
+
+examples:
+  capture train --data data/hot-sim --config cpu --epochs 20 --out runs/cpu
+  capture train --data data/hot-sim --config cpu --epochs 20 --out runs/cpu --resume
+"""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", required=True, help="HOT-layout root with train/val .lst files")
+    p.add_argument("--config", choices=("cpu", "paper", "tiny"), default="cpu",
+                   help="net configuration (default cpu; paper needs a GPU)")
+    p.add_argument("--epochs", type=integer(min=1), default=10, help="epochs (default 10)")
+    p.add_argument("--out", default="runs/net", help="run directory (default runs/net)")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/last.safetensors")
+    p.add_argument("--seed", type=integer(min=0), default=0, help="random seed (default 0)")
+    p.add_argument("--max-sequences", type=integer(min=1), default=None,
+                   help="use at most this many sequences per split")
+    p.add_argument("--threads", type=integer(min=1), default=None, help="torch threads")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from capture.cli import CommandError
+    from drivers.errors import HotFormatError
+    from recon.net.train import TrainConfig, train
+
+    try:
+        cfg = TrainConfig(data=args.data, out=args.out, net=args.config, epochs=args.epochs,
+                          seed=args.seed, resume=args.resume, max_sequences=args.max_sequences,
+                          threads=args.threads)
+    except ValueError as e:
+        raise CommandError(str(e)) from None
+    from tqdm import tqdm
+    bar = None
+
+    def progress(epoch, batch, n_batches, terms):
+        nonlocal bar
+        if bar is None or bar.total != n_batches or batch == 0:
+            if bar is not None:
+                bar.close()
+            bar = tqdm(total=n_batches, unit="batch", disable=args.quiet,
+                       desc=f"epoch {epoch + 1}/{args.epochs}")
+        bar.update(1)
+        bar.set_postfix_str(" ".join(f"{k} {v:.4g}" for k, v in terms.items()))
+
+    try:
+        res = train(cfg, progress)
+    except (HotFormatError, ValueError) as e:
+        raise CommandError(str(e)) from None
+    finally:
+        if bar is not None:
+            bar.close()
+    last = res.history[-1] if res.history else {}
+    extra = "".join(f", {k} {last[k]:.2f}" for k in ("val_kp_mm", "val_sdf_mm") if k in last)
+    print(f"trained {len(res.history)} epochs; last loss {last.get('loss', float('nan')):.4g}"
+          f"{extra}; checkpoint {res.checkpoint}")
+    return 0
