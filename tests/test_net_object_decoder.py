@@ -53,3 +53,16 @@ def test_marching_cubes_of_an_analytic_sphere_has_the_right_radius():
     assert abs(vol / (4 / 3 * np.pi * r ** 3) - 1) < 0.03
     ev, ef = extract_mesh(sdf + 1.0, (lo, hi))
     assert ev.shape == (0, 3) and ef.shape == (0, 3)
+
+
+def test_a_mesh_cut_by_the_grid_edge_is_closed():
+    n = 21
+    lin = np.linspace(-0.1, 0.1, n)
+    X = np.stack(np.meshgrid(lin, lin, lin, indexing="ij"), -1)
+    sdf = X[..., 2] - 0.02                       # half-space z < 2 cm: reaches every edge
+    v, f = extract_mesh(sdf, (np.full(3, -0.1), np.full(3, 0.1)))
+    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    assert (counts == 2).all()                  # every edge shared by two faces: closed
+    a, b, d = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    assert np.einsum("ij,ij->i", a, np.cross(b, d)).sum() / 6 > 0

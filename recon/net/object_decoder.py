@@ -125,16 +125,26 @@ class ObjectDecoder(nn.Module):
         return out.reshape(-1, resolution, resolution, resolution), (np.full(3, -h), np.full(3, h))
 
 
-def extract_mesh(sdf_grid, bounds, level: float = 0.0):
+def extract_mesh(sdf_grid, bounds, level: float = 0.0, closed: bool = True):
     """Marching cubes on an SDF grid (R0, R1, R2) sampled at the corners of ``bounds``
     ((lo (3,), hi (3,)) metres, index order x, y, z; negative inside) -> (vertices (V, 3)
-    float64 m, faces (F, 3) int64, outward-wound). No zero crossing gives empty arrays."""
+    float64 m, faces (F, 3) int64, outward-wound). No zero crossing gives empty arrays.
+    ``closed``: the border layer of the grid counts as outside, so the mesh is always closed
+    (inside tests by ray parity need that) even where the object reaches the grid's edge."""
     from skimage.measure import marching_cubes
     s = np.asarray(sdf_grid.detach().cpu().numpy() if torch.is_tensor(sdf_grid) else sdf_grid,
                    dtype=np.float64)
     lo, hi = (np.asarray(b, dtype=np.float64).reshape(3) for b in bounds)
     if s.ndim != 3 or min(s.shape) < 2:
         raise ValueError(f"sdf_grid must be a 3-D grid of at least 2^3, got {s.shape}")
+    if closed and min(s.shape) >= 3:
+        s = s.copy()
+        out = max(float(s.max()), level + 1e-6)
+        for ax in range(3):
+            idx = [slice(None)] * 3
+            for end in (0, -1):
+                idx[ax] = end
+                s[tuple(idx)] = np.maximum(s[tuple(idx)], out)
     if not (s.min() < level < s.max()):
         return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
     spacing = (hi - lo) / (np.array(s.shape) - 1)
