@@ -1,0 +1,94 @@
+"""Evaluation of a trained tracking net on HOT-layout data with ground truth (the library side
+of ``capture eval net``).
+
+Each sequence is tracked frame by frame with a ``Tracker`` (reset per sequence, previous-frame
+features cached); the input is the camera cloud converted from HOT's normalised frame to metres
+and the tactile array. Metrics (``recon.metrics``, mm / %): object IoU and Chamfer distance
+against the frame's ground-truth mesh, hand MPJPE (votes after IK), PD and CIoU of the IK hand's
+vertices; per category (the object name without its digits) and overall, plus ms per frame.
+A frame whose predicted mesh is empty counts IoU 0 and is left out of CD (counted in
+``empty_meshes``).
+"""
+from __future__ import annotations
+
+import re
+import time
+
+import numpy as np
+
+
+def category(name: str) -> str:
+    """'box01-Sequence001-Depth001' -> 'box'."""
+    return re.sub(r"\d+$", "", name.split("-")[0]) or name
+
+
+def evaluate(data, tracker, split: str | None = "test", max_sequences: int | None = None,
+             max_frames: int | None = None, iou_samples: int = 100_000, progress=None) -> dict:
+    """{"iou_pct", "cd_mm", "mpjpe_mm", "pd_mm", "ciou_pct", "ms_per_frame", "frames",
+    "empty_meshes", "per_category": {cat: {...}}} over the split's sequences (None: all)."""
+    from drivers.hot import HotSequence
+    from recon import metrics as M
+    from recon.eval_refine import detect_convention, load_gt_sequence
+    from recon.force_hand import HotHandForward
+
+    from .data import split_sequences
+    paths = split_sequences(data, split)[:max_sequences]
+    if not paths:
+        from drivers.errors import HotFormatError
+        raise HotFormatError(f"{data}: no sequences in split {split!r}")
+    gt_hand = HotHandForward(tracker.hand)
+    rows: dict[str, dict[str, list]] = {}
+    total_ms, frames, empty = 0.0, 0, 0
+    for p in paths:
+        seq = load_gt_sequence(p, max_frames)
+        view = HotSequence(p)
+        h = gt_hand.with_convention(detect_convention(seq, gt_hand))
+        gj, gv = h.posed(seq.pose, seq.trans)
+        tracker.reset()
+        pj, pv, ious, cds = [], [], [], []
+        meshes = []
+        for t in range(seq.frames):
+            pts = np.asarray(view[t].pointcloud()["points"], np.float64) * seq.scale + seq.centre
+            t0 = time.perf_counter()
+            pr = tracker.step(pts, seq.forces[t])
+            total_ms += 1e3 * (time.perf_counter() - t0)
+            frames += 1
+            gtm = M.MeshQuery(seq.obj_vertices[t], seq.faces)
+            meshes.append(gtm)
+            pj.append(pr.keypoints if pr.vertices is None else _ik_joints(tracker, pr))
+            pv.append(pr.vertices)
+            if len(pr.mesh_faces) == 0:
+                empty += 1
+                ious.append(0.0)
+            else:
+                pm = M.MeshQuery(pr.mesh_vertices, pr.mesh_faces)
+                ious.append(M.object_iou_pct(pm, gtm, n_samples=iou_samples))
+                cds.append(M.chamfer_mm(pm, gtm))
+            if progress:
+                progress(seq.name, t, seq.frames)
+        hm = M.hand_metrics(np.stack(pj), gj, np.stack(pv), gv, meshes)
+        r = rows.setdefault(category(seq.name), {k: [] for k in ("iou", "cd", "mpjpe", "pd", "ciou")})
+        r["iou"] += ious
+        r["cd"] += cds
+        r["mpjpe"] += list(hm.per_frame_mpjpe_mm)
+        r["pd"] += list(hm.per_frame_pd_mm)
+        r["ciou"] += [x for x in hm.per_frame_ciou_pct if np.isfinite(x)]
+
+    def summary(r):
+        m = lambda v: float(np.mean(v)) if len(v) else float("nan")   # noqa: E731
+        return {"iou_pct": m(r["iou"]), "cd_mm": m(r["cd"]), "mpjpe_mm": m(r["mpjpe"]),
+                "pd_mm": m(r["pd"]), "ciou_pct": m(r["ciou"]), "frames": len(r["iou"])}
+    allr = {k: sum((r[k] for r in rows.values()), []) for k in ("iou", "cd", "mpjpe", "pd", "ciou")}
+    out = summary(allr)
+    out.update(ms_per_frame=total_ms / max(frames, 1), frames=frames, empty_meshes=empty,
+               per_category={c: summary(r) for c, r in sorted(rows.items())})
+    return out
+
+
+def _ik_joints(tracker, pr) -> np.ndarray:
+    """Keypoints of the IK hand (what MPJPE scores: the net's hand, not the raw votes)."""
+    import torch
+    h = tracker.hand
+    out = h.forward(torch.as_tensor(pr.pose, dtype=h.dtype)[None],
+                    torch.as_tensor(pr.trans, dtype=h.dtype)[None], with_mesh=False, with_taxels=False)
+    return out.joints[0].numpy().astype(np.float64)
