@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from capture.args import integer
+
 NAME = "sim-stats"
 HELP = "compare a simulated HOT directory's tactile/depth statistics with a real one"
 DESCRIPTION = """\
@@ -22,12 +24,12 @@ examples:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--real", required=True, metavar="DIR", help="real HOT root or DepthNNN dir")
     p.add_argument("--sim", required=True, metavar="DIR", help="simulated HOT root or DepthNNN dir")
-    p.add_argument("--max-frames", type=int, default=0, metavar="N",
+    p.add_argument("--max-frames", type=integer(min=0), default=0, metavar="N",
                    help="read at most N frames of each directory, spread evenly (default: all)")
-    p.add_argument("--first-frames", type=int, default=0, metavar="N",
+    p.add_argument("--first-frames", type=integer(min=0), default=0, metavar="N",
                    help="only frames 1..N of each sequence (default: all; the real sample is "
                         "the first 16 frames of a sequence)")
-    p.add_argument("--cloud-points", type=int, default=4000, metavar="N",
+    p.add_argument("--cloud-points", type=integer(min=1), default=4000, metavar="N",
                    help="depth points per frame for the cloud distance (default 4000; 0 = skip)")
     p.add_argument("--json", action="store_true", help="emit one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

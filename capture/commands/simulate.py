@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from capture.args import integer, number
+
 NAME = "simulate"
 HELP = "generate synthetic HOT-style grasp sequences (depth, tactile, ground truth)"
 DESCRIPTION = """\
@@ -30,16 +32,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    default=("bottle", "box", "sphere", "sponge", "plasticine", "toy"),
                    help="comma-separated object categories (default: all six: "
                         "bottle,box,sphere,sponge,plasticine,toy)")
-    p.add_argument("--sequences", type=int, default=6, help="number of sequences (default 6)")
-    p.add_argument("--frames", type=int, default=60, help="frames per sequence (default 60)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
-    p.add_argument("--views", type=int, default=1, help="camera views (DepthNNN) per sequence")
+    p.add_argument("--sequences", type=integer(min=1), default=6, help="number of sequences (default 6)")
+    p.add_argument("--frames", type=integer(min=1), default=60, help="frames per sequence (default 60)")
+    p.add_argument("--seed", type=integer(min=0), default=0, help="random seed (default 0)")
+    p.add_argument("--workers", type=integer(min=1), default=1, help="worker processes (default 1)")
+    p.add_argument("--views", type=integer(min=1), default=1, help="camera views (DepthNNN) per sequence")
     p.add_argument("--grasp", default="rich",
                    help="grasp model: 'rich' (per-joint synergies and noise, fingers touching "
                         "with tips, pads or proximal phalanges, fingers that take no part; "
                         "default) or 'simple' (every finger flexes until contact)")
-    p.add_argument("--hand-shape", type=float, default=0.0, metavar="S",
+    p.add_argument("--hand-shape", type=number(min=0), default=0.0, metavar="S",
                    help="hand shape variation per sequence, S x the population std of size and "
                         "finger length (default 0: the mean hand, which HOT's 'mano' rows assume;"
                         " the shape is stored as 'betas')")
@@ -51,13 +53,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resolution", default=None,
                    help="depth image WIDTHxHEIGHT (default: the camera's, oak 640x400, "
                         "photoneo 1032x772)")
-    p.add_argument("--occupancy-points", type=int, default=100000,
+    p.add_argument("--occupancy-points", type=integer(min=0), default=100000,
                    help="occupancy samples per frame (default 100000 as HOT; 0 = none)")
     p.add_argument("--no-depth", action="store_true",
                    help="skip depth rendering (empty point clouds; faster, for GT-only use)")
     p.add_argument("--sessions", metavar="DIR",
                    help="also write one session file per sequence into DIR (sessions/hot_io)")
-    p.add_argument("--fps", type=float, default=30.0,
+    p.add_argument("--fps", type=number(min=0, min_open=True, unit="Hz"), default=30.0,
                    help="frame rate given to the sessions' timestamps (default 30)")
     p.add_argument("--protocol", choices=("hot", "full"), default="hot",
                    help="phase layout: 'hot' = the HOT dataset's (short approach, grasp, squeeze, "
