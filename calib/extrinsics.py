@@ -255,13 +255,29 @@ def plane_extrinsics(points: np.ndarray, distance_threshold: float = 0.005,
                       meta={"plane_camera": [float(v) for v in np.r_[n, d]]})
 
 
+def colour_camera_model(frame: DepthFrame) -> tuple[np.ndarray, np.ndarray | None]:
+    """(K, distortion) of a frame's colour image: the colour camera's own when the frame has
+    them, else the depth intrinsics resampled to the colour size (colour registered to depth)
+    and no distortion."""
+    h, w = frame.color.shape[:2]
+    ci = getattr(frame, "color_intrinsics", None)
+    if ci is not None:
+        K = ci.matrix if (ci.width, ci.height) == (w, h) else ci.scaled(w, h).matrix
+        dist = getattr(frame, "color_distortion", None)
+        return K, None if dist is None else np.asarray(dist, dtype=np.float64)
+    return frame.intrinsics.scaled(w, h).matrix, None
+
+
 def capture_extrinsics(camera, method: str = "auto", board: BoardSpec | None = None,
                        frames: int = 5, plane_threshold: float = 0.005, source: str = "",
                        timeout_s: float = 5.0) -> Extrinsics:
     """Extrinsics from a camera device (drivers.sources.open_camera; not yet started).
 
-    method 'board' needs colour frames (DepthFrame.color, assumed registered to the depth
-    intrinsics); 'plane' fits the table in the depth/points of ``frames`` frames; 'auto' uses
+    method 'board' needs colour frames (DepthFrame.color) and uses the colour camera's own
+    intrinsics and distortion (``color_intrinsics`` / ``color_distortion``); a source without
+    them (a replay of colour registered to the depth image) gets the depth intrinsics
+    resampled to the colour size, without distortion; 'plane' fits the table in the
+    depth/points of ``frames`` frames; 'auto' uses
     the board when a colour image comes, else the plane. The camera is closed afterwards."""
     if method not in ("auto", "board", "plane"):
         raise ValueError(f"method must be auto, board or plane, not {method!r}")
@@ -289,10 +305,9 @@ def capture_extrinsics(camera, method: str = "auto", board: BoardSpec | None = N
         spec = board or BoardSpec()
         last = None
         for f in colour:
-            h, w = f.color.shape[:2]
-            K = f.intrinsics.scaled(w, h).matrix
+            K, dist = colour_camera_model(f)
             try:
-                ext = board_extrinsics(f.color, spec, K, source=source)
+                ext = board_extrinsics(f.color, spec, K, dist, source=source)
                 ext.camera = info
                 return ext
             except ExtrinsicsError as e:

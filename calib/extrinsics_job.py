@@ -8,11 +8,12 @@ Storing the result in a session (``--write S.h5``) and storing an existing file
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal, Sequence
 
 import numpy as np
 
+from drivers import sources as _sources
 from drivers.errors import first_line
 
 from .devices import open_camera
@@ -45,7 +46,11 @@ class ExtrinsicsJob:
     (.npy/.npz (N, 3) metres, camera frame: table-plane fit) or from_file (an existing
     extrinsics file, to store in ``write``). method: 'board' (``board`` spec), 'plane' (RANSAC
     inlier distance ``plane_threshold_m``) or 'auto' (board when a colour image comes).
-    out: extrinsics file to write; write: a finished session to store them in."""
+    out: extrinsics file to write; write: a finished session to store them in.
+    camera_settings: config fields for the camera (``drivers.oak.OakConfig`` fields for an OAK:
+    the ``--oak-*`` options); with ``method='board'`` an OAK streams colour unless they say
+    ``color=False`` (the board is found in the colour image, with the colour camera's own
+    intrinsics and distortion)."""
 
     camera: str | None = None
     image: str | None = None
@@ -58,8 +63,19 @@ class ExtrinsicsJob:
     plane_threshold_m: float = 0.005
     out: str | None = None
     write: str | None = None
+    camera_settings: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        self.camera_settings = dict(self.camera_settings or {})
+        if self.camera_settings:
+            if not self.camera:
+                raise ExtrinsicsError("camera settings need a camera (--camera SPEC)")
+            from drivers.oak import oak_settings_for
+
+            try:
+                oak_settings_for(self.camera, self.camera_settings)
+            except ValueError as e:
+                raise ExtrinsicsError(str(e)) from None
         given = [x for x in (self.camera, self.image, self.points, self.from_file) if x]
         if len(given) != 1:
             raise ExtrinsicsError("give exactly one of --camera SPEC, --image FILE, --points FILE "
@@ -102,23 +118,124 @@ class ExtrinsicsJob:
             key = "camera"
         return cls(**{key: text}, **kw)
 
+    def camera_config(self) -> dict:
+        """The settings the camera is opened with: ``camera_settings``, plus colour on for an
+        OAK when the board method needs a colour image."""
+        from drivers.oak import is_oak_spec
+
+        settings = dict(self.camera_settings)
+        if self.method == "board" and is_oak_spec(self.camera):
+            settings.setdefault("color", True)
+        return settings
+
     @property
     def source(self) -> str:
         """The input, recorded as the extrinsics' ``source``."""
         return os.fspath(self.camera or self.image or self.points or self.from_file)
 
 
+_NPY_MAGIC, _ZIP_MAGIC = b"\x93NUMPY", b"PK"     # .npz: a zip (local header or empty)
+
+
 def _read_points(path: str) -> np.ndarray:
+    """An (N, 3) point cloud from a .npy or .npz file (the array ``points``, else the first), or
+    one clear ExtrinsicsError: never numpy's pickle message, never a traceback."""
+    from drivers.fileio import known_format
+
+    what = f"point cloud {path}"
+    if not os.path.exists(path):
+        raise ExtrinsicsError(f"cannot read {what}: no such file")
+    if os.path.isdir(path):
+        raise ExtrinsicsError(f"cannot read {what}: it is a directory")
     try:
-        pts = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as e:
-        raise ExtrinsicsError(f"cannot read point cloud {path}: {first_line(e)}") from None
-    if hasattr(pts, "files"):
-        pts = pts["points"] if "points" in pts.files else pts[pts.files[0]]
+        with open(path, "rb") as f:
+            head = f.read(64)
+    except OSError as e:
+        raise ExtrinsicsError(f"cannot read {what}: {e.strerror or first_line(e)}") from None
+    if not head.startswith((_NPY_MAGIC, _ZIP_MAGIC)):
+        kind = known_format(head) if head else "empty"
+        raise ExtrinsicsError(f"{path} is {kind or 'not a NumPy file'}: expected an (N, 3) "
+                              "array of points in a .npy or .npz file")
+    loaded = None
+    try:
+        loaded = np.load(path, allow_pickle=False)
+        pts = _points_array(loaded, path)
+    except ExtrinsicsError:
+        raise
+    except ValueError as e:
+        if "pickle" in str(e):
+            raise ExtrinsicsError(f"{path} holds Python objects (pickled data), not an (N, 3) "
+                                  "array of numbers: refusing to load it") from None
+        raise ExtrinsicsError(f"cannot read {what}: damaged or not a NumPy array "
+                              f"({first_line(e)})") from None
+    except Exception as e:   # zipfile.BadZipFile, EOFError, OSError from a truncated file
+        raise ExtrinsicsError(f"cannot read {what}: damaged or not a NumPy array "
+                              f"({first_line(e)})") from None
+    finally:
+        if hasattr(loaded, "close"):     # an NpzFile holds the file open
+            loaded.close()
+    return pts
+
+
+def _points_array(loaded, path: str) -> np.ndarray:
+    if hasattr(loaded, "files"):
+        if not loaded.files:
+            raise ExtrinsicsError(f"{path} holds no arrays: expected an (N, 3) array of points")
+        name = "points" if "points" in loaded.files else loaded.files[0]
+        try:
+            pts = loaded[name]
+        except ValueError as e:
+            if "pickle" in str(e):
+                raise ExtrinsicsError(f"{path}: array {name!r} holds Python objects (pickled "
+                                      "data), not numbers: refusing to load it") from None
+            raise
+    else:
+        pts = loaded
+    if pts.dtype.kind not in "biuf":
+        raise ExtrinsicsError(f"{path}: expected an (N, 3) array of numbers, got dtype "
+                              f"{pts.dtype}")
     pts = np.asarray(pts, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
-        raise ExtrinsicsError(f"{path}: expected an (N, 3) array of points, got {pts.shape}")
+        raise ExtrinsicsError(f"{path}: expected an (N, 3) array of points, got shape "
+                              f"{pts.shape}")
+    if pts.shape[0] == 0:
+        raise ExtrinsicsError(f"{path}: the point cloud is empty")
     return pts
+
+
+class _opencv_quiet:
+    """``with _opencv_quiet():`` silences OpenCV's own log (the ``[ WARN:0@...]`` lines its
+    decoders print on stderr for a missing or damaged image) and restores the level after; the
+    caller reports the failure in one line itself."""
+
+    def __enter__(self):
+        import cv2.utils.logging as cvlog
+
+        self._log = cvlog
+        self._old = cvlog.getLogLevel()
+        cvlog.setLogLevel(cvlog.LOG_LEVEL_SILENT)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._log.setLogLevel(self._old)
+
+
+def _read_image(path: str) -> np.ndarray:
+    """A board image as grayscale, or one clear ExtrinsicsError (OpenCV's log silenced)."""
+    import cv2
+
+    if not os.path.exists(path):
+        raise ExtrinsicsError(f"cannot read image {path}: no such file")
+    if os.path.isdir(path):
+        raise ExtrinsicsError(f"cannot read image {path}: it is a directory")
+    if not os.access(path, os.R_OK):
+        raise ExtrinsicsError(f"cannot read image {path}: permission denied")
+    with _opencv_quiet():
+        img = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise ExtrinsicsError(f"cannot read image {path}: not an image OpenCV can decode "
+                              "(damaged, or an unsupported format)")
+    return img
 
 
 def run_extrinsics(job: ExtrinsicsJob, camera_opener=None) -> Extrinsics:
@@ -131,17 +248,18 @@ def run_extrinsics(job: ExtrinsicsJob, camera_opener=None) -> Extrinsics:
                               "sessions.calibrate.run_extrinsics does that")
     board = job.board if isinstance(job.board, BoardSpec) else None
     if job.image:
-        import cv2
-
-        img = cv2.imread(job.image, cv2.IMREAD_GRAYSCALE)
-        if img is None:
-            raise ExtrinsicsError(f"cannot read image {job.image} (missing or not an image)")
+        img = _read_image(job.image)
         ext = board_extrinsics(img, board, parse_intrinsics(job.intrinsics), source=job.source)
     elif job.points:
         ext = plane_extrinsics(_read_points(job.points), job.plane_threshold_m, source=job.source)
     else:
-        cam = (open_camera(job.camera, job.frames) if camera_opener is None
-               else open_camera(job.camera, job.frames, opener=camera_opener))
+        base = _sources.open_camera if camera_opener is None else camera_opener
+        settings = job.camera_config()
+
+        def opener(spec, **kw):
+            return base(spec, **kw, **settings)
+
+        cam = open_camera(job.camera, job.frames, opener=opener)
         if cam is None:
             raise ExtrinsicsError("--camera none: nothing to calibrate")
         ext = capture_extrinsics(cam, method=job.method, board=board, frames=job.frames,

@@ -18,7 +18,9 @@ is ``sessions.calibrate.run_time_sync``'s job - calib never imports sessions.
 """
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
+from typing import Iterable
 
 import numpy as np
 
@@ -78,23 +80,32 @@ def proximity_signal(distance_m: np.ndarray, contact_m: float = 0.005) -> np.nda
     return np.clip(1.0 - np.maximum(d, 0.0) / contact_m, 0.0, 1.0)
 
 
-def hand_height_above_table(points_world: list[np.ndarray], roi_xy: tuple | None = None,
+def hand_height_above_table(points_world: Iterable[np.ndarray], roi_xy: tuple | None = None,
                             table_band_m: float = 0.003, max_height_m: float = 0.25,
                             percentile: float = 2.0, min_points: int = 20) -> np.ndarray:
     """Per frame, the height (m) of the lowest hand points above the table (world z = 0): the
     ``percentile`` of the heights of points between ``table_band_m`` (above the table's own
     noise) and ``max_height_m``, within the optional ROI (xmin, xmax, ymin, ymax). Frames with
-    fewer than ``min_points`` such points give NaN. A fingertip tapping the table reaches ~0."""
-    out = np.full(len(points_world), np.nan)
-    for i, p in enumerate(points_world):
-        p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
-        sel = (p[:, 2] > table_band_m) & (p[:, 2] < max_height_m)
-        if roi_xy is not None:
-            x0, x1, y0, y1 = roi_xy
-            sel &= (p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 1] >= y0) & (p[:, 1] <= y1)
-        if sel.sum() >= min_points:
-            out[i] = np.percentile(p[sel, 2], percentile) - table_band_m
-    return out
+    fewer than ``min_points`` such points give NaN. A fingertip tapping the table reaches ~0.
+    ``points_world`` may be any iterable (a generator reading frames from a file): each cloud is
+    reduced to its height as it comes, so memory does not grow with the number of frames."""
+    return np.fromiter((frame_height_above_table(p, roi_xy, table_band_m, max_height_m,
+                                                 percentile, min_points) for p in points_world),
+                       dtype=np.float64)
+
+
+def frame_height_above_table(p: np.ndarray, roi_xy: tuple | None = None,
+                             table_band_m: float = 0.003, max_height_m: float = 0.25,
+                             percentile: float = 2.0, min_points: int = 20) -> float:
+    """``hand_height_above_table`` of one cloud (world frame, m): a height or NaN."""
+    p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
+    sel = (p[:, 2] > table_band_m) & (p[:, 2] < max_height_m)
+    if roi_xy is not None:
+        x0, x1, y0, y1 = roi_xy
+        sel &= (p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 1] >= y0) & (p[:, 1] <= y1)
+    if sel.sum() >= min_points:
+        return float(np.percentile(p[sel, 2], percentile) - table_band_m)
+    return float("nan")
 
 
 def _uniform(t: np.ndarray, x: np.ndarray, t0: float, n: int, dt: float) -> np.ndarray:
@@ -243,30 +254,40 @@ def estimate_sync(t_glove_s, glove_activity, t_cam_s, cam_activity, max_lag_s: f
 
 
 # ---- both streams of a recording -----------------------------------------------------------------
-def camera_contact(clouds_camera: list[np.ndarray], extrinsics: Extrinsics | None = None,
+def camera_contact(clouds_camera: Iterable[np.ndarray], extrinsics: Extrinsics | None = None,
                    contact_m: float = 0.005) -> tuple[np.ndarray, Extrinsics]:
     """Per camera frame, the proximity indicator (``proximity_signal``) of the hand to the
     table, from point clouds (camera frame, metres) taken to the world (table) frame with
     ``extrinsics`` (a ``calib.files.Extrinsics``; None: a table-plane fit of the first cloud).
-    Returns (indicator, extrinsics used)."""
+    ``clouds_camera`` may be any iterable, read once: each cloud is reduced to one height as it
+    comes (a long session's clouds are never all in memory). Returns (indicator, extrinsics
+    used)."""
+    it = iter(clouds_camera)
+    first = next(it, None)
+    if first is None:
+        raise SyncError("the session has no camera frames")
     if extrinsics is None:
-        extrinsics = plane_extrinsics(clouds_camera[0], source="calibrate sync: table plane of frame 0")
-    heights = hand_height_above_table([extrinsics.to_world(p) for p in clouds_camera])
+        extrinsics = plane_extrinsics(first, source="calibrate sync: table plane of frame 0")
+    ext = extrinsics
+    heights = hand_height_above_table(ext.to_world(p) for p in itertools.chain((first,), it))
     return proximity_signal(heights, contact_m), extrinsics
 
 
-def sync_streams(t_glove_s, total_force, t_cam_s, clouds_camera: list[np.ndarray],
+def sync_streams(t_glove_s, total_force, t_cam_s, clouds_camera: Iterable[np.ndarray],
                  extrinsics: Extrinsics | None = None, contact_m: float = 0.005, max_lag_s: float = 1.0) -> SyncResult:
     """Offset and drift of a recording from its arrays: glove times (s) and total force per
-    glove frame, camera times (s, same clock and origin) and point clouds (camera frame, m).
-    ``extrinsics``: see ``camera_contact``. Reading them from a session file is
+    glove frame, camera times (s, same clock and origin) and point clouds (camera frame, m), one
+    per camera time: a list, or any iterable read once (``sessions.calibrate`` streams them from
+    the file). ``extrinsics``: see ``camera_contact``. Reading them from a session file is
     ``sessions.calibrate``'s job."""
     if len(total_force) == 0:
         raise SyncError("the session has no glove frames")
-    if len(clouds_camera) == 0:
+    if len(t_cam_s) == 0 or (hasattr(clouds_camera, "__len__") and len(clouds_camera) == 0):
         raise SyncError("the session has no camera frames")
     glove_activity = force_activity(total_force)
     cam_activity, _ = camera_contact(clouds_camera, extrinsics, contact_m)
+    if len(cam_activity) != len(t_cam_s):
+        raise SyncError(f"{len(cam_activity)} camera clouds for {len(t_cam_s)} camera times")
     if np.nanmax(cam_activity) <= 0:
         raise SyncError("the camera never sees the hand touch the table (no point within "
                         f"{1000 * contact_m:.0f} mm of it): were the taps in view?")

@@ -47,7 +47,9 @@ class Intrinsics:
 
 @dataclass(frozen=True)
 class DepthFrame:
-    """depth: (H, W) uint16 millimetres, 0 = no measurement."""
+    """depth: (H, W) uint16 millimetres, 0 = no measurement. color (optional): the colour
+    image of the same instant, with ``color_intrinsics`` / ``color_distortion`` of the colour
+    camera itself (not the depth intrinsics rescaled; None where the source has none)."""
 
     depth: np.ndarray
     intrinsics: Intrinsics
@@ -55,6 +57,10 @@ class DepthFrame:
     t_device_ns: int
     seq: int
     color: np.ndarray | None = None   # optional (H', W', 3) uint8 BGR
+    # the colour camera's own intrinsics (at the colour image's size) and distortion
+    # coefficients (OpenCV order: k1, k2, p1, p2, k3, ...), when the source knows them
+    color_intrinsics: Intrinsics | None = None
+    color_distortion: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

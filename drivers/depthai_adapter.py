@@ -19,7 +19,9 @@ upload), ``DEPTHAI_DISABLE_STARTUP_NOTIFICATIONS=1``, ``DEPTHAI_ZOO_INTERNET_CHE
 network probe) and ``DEPTHAI_LEVEL=error`` (depthai's own log prints warnings such as "USB
 protocol not available" to stdout on import).
 
-Timestamps: ``ImgFrame.getTimestamp()`` is the frame's capture time already converted by depthai
+Timestamps: ``ImgFrame.getTimestamp(dai.CameraExposureOffset.MIDDLE)`` is the middle of the
+frame's exposure (the plain ``getTimestamp()`` is its end; a binding without the offset overload
+falls back to it), already converted by depthai
 into the host's ``dai::Clock`` (``std::chrono::steady_clock``; depthai keeps device and host in
 sync). On Linux that clock is CLOCK_MONOTONIC, the clock of ``time.monotonic_ns()``; elsewhere
 the two steady clocks may differ by a constant. :class:`ClockMap` measures that constant once at
@@ -206,6 +208,8 @@ class RawDepth:
     seq: int
     intrinsics_source: str = "frame"
     color: np.ndarray | None = None
+    color_K: np.ndarray | None = None          # 3x3 intrinsics of ``color`` (its own camera)
+    color_dist: np.ndarray | None = None       # its distortion coefficients (OpenCV order)
 
 
 @dataclass
@@ -232,6 +236,24 @@ class StreamSettings:
     color_width: int = 640
     color_height: int = 400
     queue_size: int = 4
+    # None: keep the stereo preset's value / leave the emitter as the device starts
+    speckle_range: int | None = None
+    spatial_alpha: float | None = None
+    spatial_delta: int | None = None
+    spatial_hole_filling_radius: int | None = None
+    spatial_iterations: int | None = None
+    temporal_alpha: float | None = None
+    temporal_persistency: str | None = None
+    decimation_factor: int | None = None
+    ir_dot_intensity: float | None = None
+    ir_flood_intensity: float | None = None
+
+    @property
+    def depth_size(self) -> tuple[int, int]:
+        """Depth output size before decimation: the colour size when aligned to colour."""
+        if self.align_to_color:
+            return int(self.color_width), int(self.color_height)
+        return int(self.width), int(self.height)
 
 
 MEDIAN = {"off": "MEDIAN_OFF", "3x3": "KERNEL_3x3", "5x5": "KERNEL_5x5", "7x7": "KERNEL_7x7"}
@@ -249,6 +271,41 @@ def apply_stereo_config(dai, cfg, s: StreamSettings) -> None:
     pp.temporalFilter.enable = bool(s.temporal)
     pp.thresholdFilter.minRange = int(s.min_depth_mm)
     pp.thresholdFilter.maxRange = int(s.max_depth_mm)
+    if s.speckle_range is not None:
+        pp.speckleFilter.speckleRange = int(s.speckle_range)
+    if s.spatial_alpha is not None:
+        pp.spatialFilter.alpha = float(s.spatial_alpha)
+    if s.spatial_delta is not None:
+        pp.spatialFilter.delta = int(s.spatial_delta)
+    if s.spatial_hole_filling_radius is not None:
+        pp.spatialFilter.holeFillingRadius = int(s.spatial_hole_filling_radius)
+    if s.spatial_iterations is not None:
+        pp.spatialFilter.numIterations = int(s.spatial_iterations)
+    if s.temporal_alpha is not None:
+        pp.temporalFilter.alpha = float(s.temporal_alpha)
+    if s.temporal_persistency is not None:
+        pp.temporalFilter.persistencyMode = getattr(
+            dai.StereoDepthConfig.PostProcessing.TemporalFilter.PersistencyMode,
+            s.temporal_persistency)
+    if s.decimation_factor is not None:
+        pp.decimationFilter.decimationFactor = int(s.decimation_factor)
+
+
+def exposure_middle(dai):
+    """``dai.CameraExposureOffset.MIDDLE`` (None where this depthai has no exposure offsets)."""
+    return getattr(getattr(dai, "CameraExposureOffset", None), "MIDDLE", None)
+
+
+def frame_time_ns(msg, call: str, offset) -> tuple[int, bool]:
+    """A frame's timestamp (``getTimestamp`` / ``getTimestampDevice``) in ns at the middle of
+    its exposure where depthai offers it: (ns, True); else the plain stamp: (ns, False)."""
+    fn = getattr(msg, call)
+    if offset is not None:
+        try:
+            return td_to_ns(fn(offset)), True
+        except TypeError:        # a binding without the exposure-offset overload
+            pass
+    return td_to_ns(fn()), False
 
 
 class OakStream:
@@ -269,7 +326,10 @@ class OakStream:
         self.pipeline = None
         self._q_depth = None
         self._q_color = None
-        self._colors: list = []       # recent (t_device_ns, bgr) colour frames
+        self._colors: list = []       # recent (t_device_ns, bgr, K, dist) colour frames
+        self._color_calib: dict = {}  # (w, h) -> (K, dist) from the device calibration
+        self._mid = exposure_middle(self.dai)
+        self.mid_exposure = False     # whether frame stamps are at the middle of exposure
         self._calib_K: np.ndarray | None = None
         self._calib = None
         self.clock: ClockMap | None = None
@@ -316,9 +376,16 @@ class OakStream:
         stereo.setLeftRightCheck(bool(s.lr_check))
         stereo.setSubpixel(bool(s.subpixel))
         stereo.setExtendedDisparity(bool(s.extended_disparity))
+        color_out = None
+        if s.color or s.align_to_color:
+            cam_a = p.create(dai.node.Camera).build(sock.CAM_A, sensorFps=float(s.fps))
+            color_out = cam_a.requestOutput((int(s.color_width), int(s.color_height)),
+                                            type=dai.ImgFrame.Type.BGR888i, fps=float(s.fps))
         if s.align_to_color:
-            stereo.setDepthAlign(sock.CAM_A)
-            stereo.setOutputSize(size[0], size[1])
+            # depthai 3: the colour output linked to StereoDepth's inputAlignTo puts the depth
+            # in the colour camera's view; the output size makes it pixel-for-pixel.
+            color_out.link(stereo.inputAlignTo)
+            stereo.setOutputSize(*s.depth_size)
             self._aligned_socket = sock.CAM_A
         else:
             # explicit, so the calibration fallback for intrinsics is well defined
@@ -327,13 +394,35 @@ class OakStream:
         apply_stereo_config(dai, stereo.initialConfig, s)
         self._q_depth = stereo.depth.createOutputQueue(maxSize=int(s.queue_size), blocking=False)
         if s.color:
-            cam_a = p.create(dai.node.Camera).build(sock.CAM_A, sensorFps=float(s.fps))
-            out = cam_a.requestOutput((int(s.color_width), int(s.color_height)),
-                                      type=dai.ImgFrame.Type.BGR888i, fps=float(s.fps))
-            self._q_color = out.createOutputQueue(maxSize=int(s.queue_size), blocking=False)
+            self._q_color = color_out.createOutputQueue(maxSize=int(s.queue_size),
+                                                        blocking=False)
         self._read_device_info()
         self.clock = ClockMap(dai)
         p.start()
+        self._set_ir()
+
+    def _set_ir(self) -> None:
+        """IR dot projector / flood light (OAK Pro models); a device without an IR driver
+        reports it in ``info['ir']`` (the setting is stored, nothing fails)."""
+        s, dev = self.s, self.device
+        if s.ir_dot_intensity is None and s.ir_flood_intensity is None:
+            return
+        try:
+            drivers = list(dev.getIrDrivers())
+        except Exception:
+            drivers = []
+        ir: dict[str, Any] = {"drivers": [str(d[0]) for d in drivers]}
+        for key, call, value in (("dot", "setIrLaserDotProjectorIntensity", s.ir_dot_intensity),
+                                 ("flood", "setIrFloodLightIntensity", s.ir_flood_intensity)):
+            if value is None:
+                continue
+            try:
+                ok = bool(getattr(dev, call)(float(value)))
+            except Exception:
+                ok = False
+            why = "no IR driver" if not drivers else "refused"
+            ir[key] = float(value) if ok else f"not set ({why})"
+        self.info["ir"] = ir
 
     def _read_device_info(self) -> None:
         dev, dai = self.device, self.dai
@@ -363,13 +452,12 @@ class OakStream:
             return None
         sock = dai.CameraBoardSocket
         out: dict[str, Any] = {}
+        dw, dh = s.depth_size
         try:
-            K = np.asarray(c.getCameraIntrinsics(self._aligned_socket, int(s.width),
-                                                 int(s.height)), dtype=np.float64)
+            K = np.asarray(c.getCameraIntrinsics(self._aligned_socket, dw, dh), dtype=np.float64)
             self._calib_K = K
             out["depth_intrinsics"] = {"socket": _enum_name(self._aligned_socket),
-                                       "width": int(s.width), "height": int(s.height),
-                                       "K": K.tolist()}
+                                       "width": dw, "height": dh, "K": K.tolist()}
         except Exception as e:
             out["depth_intrinsics_error"] = first_line(e)
         cams = {}
@@ -441,10 +529,39 @@ class OakStream:
                 m = q.tryGet()
                 if m is None:
                     break
-                self._colors.append((td_to_ns(m.getTimestampDevice()), m.getCvFrame()))
+                img = np.asarray(m.getCvFrame())
+                K, dist = self._color_intrinsics(m, img.shape[1], img.shape[0])
+                t, _ = frame_time_ns(m, "getTimestampDevice", self._mid)
+                self._colors.append((t, img, K, dist))
         except Exception:
             return
         del self._colors[:-8]
+
+    def _color_intrinsics(self, m, w: int, h: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The colour frame's own intrinsics and distortion: from its ImgTransformation when
+        valid, else the colour camera's (CAM_A) calibration at this size."""
+        try:
+            tr = m.getTransformation()
+            if tr is not None and tr.isValid():
+                tw, th = tr.getSize()
+                if (int(tw), int(th)) == (w, h):
+                    K = np.asarray(tr.getIntrinsicMatrix(), dtype=np.float64)
+                    dist = np.asarray(tr.getDistortionCoefficients(), dtype=np.float64)
+                    return K, dist
+        except Exception:
+            pass
+        key = (w, h)
+        if key not in self._color_calib:
+            K = dist = None
+            c, sock = self._calib, self.dai.CameraBoardSocket
+            if c is not None:
+                try:
+                    K = np.asarray(c.getCameraIntrinsics(sock.CAM_A, w, h), dtype=np.float64)
+                    dist = np.asarray(c.getDistortionCoefficients(sock.CAM_A), dtype=np.float64)
+                except Exception:
+                    K = dist = None
+            self._color_calib[key] = (K, dist)
+        return self._color_calib[key]
 
     def _convert(self, msg) -> RawDepth:
         depth = np.asarray(msg.getFrame())
@@ -464,29 +581,35 @@ class OakStream:
         if K is None:
             src = "calibration"
             K = self._fallback_K(w, h)
-        t_dev = td_to_ns(msg.getTimestampDevice())
+        # both stamps at the middle of the exposure where depthai offers it
+        t_dev, _ = frame_time_ns(msg, "getTimestampDevice", self._mid)
+        t_host, self.mid_exposure = frame_time_ns(msg, "getTimestamp", self._mid)
+        t_host += self.clock.offset_ns
         color = self._match_color(t_dev)
-        return RawDepth(depth=depth, K=K, width=w, height=h,
-                        t_host_ns=self.clock.to_host_ns(msg.getTimestamp()),
+        return RawDepth(depth=depth, K=K, width=w, height=h, t_host_ns=t_host,
                         t_device_ns=t_dev, seq=int(msg.getSequenceNum()),
-                        intrinsics_source=src, color=color)
+                        intrinsics_source=src, color=None if color is None else color[1],
+                        color_K=None if color is None else color[2],
+                        color_dist=None if color is None else color[3])
 
     def _fallback_K(self, w: int, h: int) -> np.ndarray:
         K = self._calib_K
         if K is None:
             raise DeviceError("OAK frame has no intrinsics and the device has no calibration")
-        if (w, h) != (int(self.s.width), int(self.s.height)):
+        dw, dh = self.s.depth_size
+        if (w, h) != (dw, dh):
             K = K.copy()
-            K[0] *= w / self.s.width
-            K[1] *= h / self.s.height
+            K[0] *= w / dw
+            K[1] *= h / dh
         return K
 
-    def _match_color(self, t_dev: int) -> np.ndarray | None:
+    def _match_color(self, t_dev: int) -> tuple | None:
+        """The (t, bgr, K, dist) colour frame nearest ``t_dev``, within half a frame period."""
         if not self._colors:
             return None
         tol = int(0.5e9 / max(self.s.fps, 1.0))
         best = min(self._colors, key=lambda c: abs(c[0] - t_dev))
-        return best[1] if abs(best[0] - t_dev) <= tol else None
+        return best if abs(best[0] - t_dev) <= tol else None
 
 
 def _try(obj, method: str, *args) -> bool:

@@ -31,7 +31,8 @@ C = TypeVar("C")
 # Event kind -> log level. A loss is worth a warning even when a reconnect follows; the rest is
 # the normal life of a device.
 _EVENT_LEVELS = {"lost": logging.WARNING, "drop": logging.WARNING, "reconnect": logging.INFO,
-                 "end": logging.INFO}
+                 "end": logging.INFO, "stall": logging.WARNING, "gap": logging.WARNING,
+                 "error": logging.ERROR}
 # Queue-overflow drops are counted per frame; the log gets one summary line per interval.
 _DROP_LOG_INTERVAL_S = 1.0
 
@@ -55,6 +56,7 @@ class DeviceState(str, enum.Enum):
     OPEN = "open"              # opened, not streaming
     STREAMING = "streaming"
     RECONNECTING = "reconnecting"
+    STALLED = "stalled"        # open and read, but no frame for the device's stall time
     LOST = "lost"              # unplugged / read error, no (more) reconnect
     FINISHED = "finished"      # a finite source (replay, dump) reached its end
 

@@ -43,3 +43,7 @@ class DeviceLost(DeviceError):
 
 class EndOfStream(DeviceError):
     """A finite source has delivered all its frames."""
+
+
+class PortBusy(DeviceNotFound):
+    """The serial port is held open (exclusively) by another program."""

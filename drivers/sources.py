@@ -226,6 +226,7 @@ def _is_serial(spec: str) -> bool:
 # Settings of a live glove link that callers pass whatever the spec (``--baud``, reconnect, the
 # virtual glove's settings): a glove kind without a link takes and ignores them.
 GLOVE_LINK_SETTINGS = ("baudrate", "reconnect", "reconnect_interval_s", "read_timeout_s",
+                       "exclusive", "dtr", "rts", "stall_timeout_s", "stall_reconnect_s",
                        "emulator_config")
 
 
@@ -251,7 +252,10 @@ def _oak_choice(d: dict) -> tuple[str, str]:
 
 
 def _serial_choice(p: dict) -> tuple[str, str]:
-    return f"{p['device']}  {p.get('description') or ''}".strip(), p["device"]
+    """A found port for the app's lists; its stable ``/dev/serial/by-id/`` name when it has
+    one (the same adapter keeps it whatever ``ttyUSBn`` it enumerates as)."""
+    spec = p.get("by_id") or p["device"]
+    return f"{p['device']}  {p.get('description') or ''}".strip(), spec
 
 
 KINDS: tuple[SourceKind, ...] = (

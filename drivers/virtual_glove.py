@@ -8,6 +8,15 @@ pyserial exactly like a USB glove.
 
 Each frame carries its index in two never-connected cells (``glove_patterns.STAMP_CELLS``) so
 tests can prove zero loss and order.
+
+Field faults, each counted in ``stats`` so a test can compare injected with detected:
+``unplug()`` (the adapter disappears: the pty closes under the reader), ``replug(new_path=True)``
+(it comes back, under a new ``/dev/pts/N`` when asked; the frame index moved on meanwhile),
+``stall(seconds)`` (the firmware goes silent, then resumes with the next index),
+``set_dtr(level)`` / ``set_rts(level)`` (a DTR change resets the board: frame index back to 0
+after a ``boot_s`` pause; ``serial_class()`` is a pyserial class that hands its modem lines to
+the glove, since a pty carries none) and ``VirtualGloveConfig(corrupt_fraction=0.01)`` (one
+byte of that fraction of frames corrupted: exactly one frame lost on the wire each).
 """
 from __future__ import annotations
 
@@ -24,7 +33,7 @@ from .glove_codec import encode_frame
 from .glove_convert import GloveCalibration, default_calibration
 from .glove_layout import GloveLayout, default_layout
 from .glove_patterns import load_to_raw, press_pattern, stamp, wave_pattern
-from .glove_spec import DEFAULT_BAUD, DEFAULT_RATE_HZ, FRAME_BYTES, line_rate_bytes_per_s
+from .glove_spec import DEFAULT_BAUD, DEFAULT_RATE_HZ, FRAME_BYTES, N_TAXELS, line_rate_bytes_per_s
 
 FAULTS = ("noise", "bitflip", "truncate", "text")
 BOOT_LINES = (b"ets Jun  8 2016 00:22:57\r\n", b"Initializing Wi-Fi\r\n",
@@ -42,7 +51,11 @@ class VirtualGloveConfig:
     that long / that many frames (frames wins; None: run until stopped); baudrate: emulated line
     rate for pacing, bit/s (0 = unlimited); seed: noise and fault seed; hot_force_scale: HOT
     "normalised pressure" -> calibration force units; stamp: write the frame index into the two
-    never-connected cells.
+    never-connected cells; corrupt_fraction: fraction of frames sent with one byte corrupted
+    (header or a sample's high byte, so the frame is certainly rejected and exactly one frame is
+    lost on the wire; counted in ``stats.frames_corrupted``; never the first frame after a
+    start, replug or reset, which a reader cannot tell from a partial frame); boot_s: boot pause after a reset
+    (DTR toggled, see ``VirtualGlove.set_dtr``).
     """
 
     rate_hz: float = DEFAULT_RATE_HZ
@@ -56,6 +69,8 @@ class VirtualGloveConfig:
     seed: int = 0
     hot_force_scale: float = 1.0
     stamp: bool = True
+    corrupt_fraction: float = 0.0
+    boot_s: float = 0.3
 
     def __post_init__(self) -> None:
         if self.byte_order not in ("little", "big"):
@@ -83,6 +98,11 @@ class VirtualGloveConfig:
         if int(self.baudrate) != self.baudrate or self.baudrate < 0:
             raise ValueError(f"baudrate must be an integer >= 0 (0 = unlimited), got "
                              f"{self.baudrate!r}")
+        if not 0 <= self.corrupt_fraction <= 1:
+            raise ValueError(f"corrupt_fraction must be between 0 and 1, got "
+                             f"{self.corrupt_fraction!r}")
+        if not 0 <= self.boot_s < 60:
+            raise ValueError(f"boot_s must be between 0 and 60 s, got {self.boot_s!r}")
         if not self.hot_force_scale > 0:
             raise ValueError(f"hot_force_scale must be > 0, got {self.hot_force_scale!r}")
 
@@ -94,6 +114,13 @@ class VirtualGloveStats:
     bytes_sent: int = 0
     bytes_dropped: int = 0          # nobody was reading and the pty buffer was full
     faults: dict = field(default_factory=lambda: {f: 0 for f in FAULTS})
+    frames_corrupted: int = 0       # corrupt_fraction: frames certainly lost on the wire
+    resets: int = 0                 # DTR toggles seen (each restarts the frame index)
+    stalls: int = 0                 # stall() calls
+    stalled_s: float = 0.0          # seconds asked for by stall()
+    unplugs: int = 0
+    replugs: int = 0
+    frames_unplugged: int = 0       # frames the glove produced while unplugged (never sent)
 
 
 def parse_faults(spec: str | None) -> tuple[str, ...]:
@@ -123,6 +150,17 @@ class VirtualGlove:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.done = threading.Event()
+        self._lock = threading.Lock()
+        self._life = threading.RLock()      # open / start / halt
+        self._wake = threading.Event()      # a reset or stall asked for: the writer re-plans
+        self._i = 0                         # next frame index
+        self._dtr = False                   # modem lines as the glove sees them (idle: low)
+        self._rts = False
+        self._reset_pending = False
+        self._stall_until = 0.0
+        self._unplugged_at: float | None = None
+        self._unplugging = False
+        self._paths_used: set[str] = set()
 
     # ---- signal ------------------------------------------------------------------------------
     def _make_source(self, pattern: str):
@@ -166,37 +204,145 @@ class VirtualGlove:
 
         Opening a serial port flushes its input, so a reader that must see frame 0 opens the
         path between ``open()`` and ``start()`` (a real glove streams regardless; see start)."""
-        import tty
-
-        if self._master is None:
-            self._master, self._slave = os.openpty()
-            tty.setraw(self._slave)
-            os.set_blocking(self._master, False)
-            self.path = os.ttyname(self._slave)
-        return self.path
+        with self._life:
+            if self._master is None:
+                self._master, self._slave, self.path = _openpty()
+                self._paths_used.add(self.path)
+            return self.path
 
     def start(self) -> str:
         """Start streaming (opening the pty first if needed); returns the device path."""
-        if self._thread is not None:
+        with self._life:
+            if self._thread is not None:
+                return self.path
+            self.open()
+            # each writer has its own stop event and pty: a stop racing a restart (a reader
+            # reconnecting while a test pulls the cable) never leaves two writers on one pty
+            self._stop = threading.Event()
+            self._thread = threading.Thread(target=self._run, args=(self._stop, self._master),
+                                            name="virtual-glove", daemon=True)
+            self._thread.start()
             return self.path
-        self.open()
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="virtual-glove", daemon=True)
-        self._thread.start()
-        return self.path
 
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None and self._thread is not threading.current_thread():
-            self._thread.join(timeout=5.0)
-        self._thread = None
-        for fd in (self._master, self._slave):
+    def _halt(self) -> None:
+        with self._life:
+            thread, self._thread = self._thread, None
+            self._stop.set()
+            fds = (self._master, self._slave)
+            self._master = self._slave = None
+        self._wake.set()
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout=5.0)
+        for fd in fds:
             if fd is not None:
                 try:
                     os.close(fd)
                 except OSError:
                     pass
-        self._master = self._slave = None
+
+    def stop(self) -> None:
+        """Stop streaming and close the pty; a later start() begins again at frame 0."""
+        self._halt()
+        self._i = 0
+
+    # ---- field faults ------------------------------------------------------------------------
+    def unplug(self) -> None:
+        """The adapter disappears: the pty closes under the reader (it sees an I/O error). The
+        glove keeps counting frames (``stats.frames_unplugged``) until ``replug``."""
+        self._unplugging = True
+        try:
+            self._halt()
+        finally:
+            self._unplugging = False
+        self.path = None
+        self._unplugged_at = time.monotonic()
+        self.stats.unplugs += 1
+
+    @property
+    def unplugged(self) -> bool:
+        """Between ``unplug()`` and ``replug()``."""
+        return self._unplugged_at is not None
+
+    def replug(self, new_path: bool = True) -> str:
+        """The adapter comes back and streams on; with ``new_path`` under a ``/dev/pts/N`` it
+        never had (as ``/dev/ttyUSB0`` coming back as ``/dev/ttyUSB1``); without, whatever pty
+        the system gives (often the old one). Returns the path."""
+        if not self.unplugged:
+            self.unplug()
+        if self._unplugged_at is not None:
+            missed = int((time.monotonic() - self._unplugged_at) * self.config.rate_hz)
+            self._i += missed
+            self.stats.frames_unplugged += missed
+            self._unplugged_at = None
+        spare = []
+        try:
+            while True:
+                m, sl, path = _openpty()
+                if not new_path or path not in self._paths_used:
+                    break
+                spare.append((m, sl))
+                if len(spare) > 64:
+                    raise RuntimeError("no pseudo-terminal with a new path is free")
+        finally:
+            for fds in spare:
+                for fd in fds:
+                    os.close(fd)
+        with self._life:
+            self._master, self._slave, self.path = m, sl, path
+            self._paths_used.add(path)
+        self.stats.replugs += 1
+        return self.start()
+
+    def stall(self, seconds: float) -> None:
+        """The firmware goes silent for ``seconds`` (no bytes), then resumes with the next
+        frame index (nothing is lost: the frames were never made)."""
+        if not seconds > 0:
+            raise ValueError(f"stall needs seconds > 0, got {seconds!r}")
+        with self._lock:
+            self._stall_until = max(self._stall_until, time.monotonic()) + seconds
+            self.stats.stalls += 1
+            self.stats.stalled_s += seconds
+        self._wake.set()
+
+    def set_dtr(self, level: bool) -> None:
+        """The DTR line as the host drives it. A change resets the board (auto-reset circuit):
+        frame index back to 0 after a ``boot_s`` pause."""
+        level = bool(level)
+        with self._lock:
+            if level == self._dtr:
+                return
+            self._dtr = level
+            self.stats.resets += 1
+            self._reset_pending = True
+        self._wake.set()
+
+    def set_rts(self, level: bool) -> None:
+        """The RTS line as the host drives it (recorded; this board resets on DTR only)."""
+        self._rts = bool(level)
+
+    @property
+    def dtr(self) -> bool:
+        return self._dtr
+
+    @property
+    def rts(self) -> bool:
+        return self._rts
+
+    def serial_class(self):
+        """A pyserial ``Serial`` class whose modem-line updates reach this glove (the ioctl a
+        pty cannot carry is the only part replaced)."""
+        import serial
+
+        glove = self
+
+        class VirtualGloveSerial(serial.Serial):
+            def _update_dtr_state(self):
+                glove.set_dtr(self._dtr_state)
+
+            def _update_rts_state(self):
+                glove.set_rts(self._rts_state)
+
+        return VirtualGloveSerial
 
     def wait(self, timeout: float | None = None) -> bool:
         """Wait until a finite run (duration/frames) has sent everything."""
@@ -210,22 +356,22 @@ class VirtualGlove:
         self.stop()
 
     # ---- writer ----------------------------------------------------------------------------------
-    def _write(self, data: bytes) -> None:
+    def _write(self, data: bytes, stop: threading.Event, master: int) -> None:
         """Write all of ``data`` unless nobody reads for 0.2 s (then drop, as a UART would)."""
         mv = memoryview(data)
-        while mv and not self._stop.is_set():
+        while mv and not stop.is_set():
             try:
-                n = os.write(self._master, mv)
+                n = os.write(master, mv)
                 mv = mv[n:]
                 self.stats.bytes_sent += n
             except BlockingIOError:
-                _, w, _ = select.select([], [self._master], [], 0.2)
+                _, w, _ = select.select([], [master], [], 0.2)
                 if not w:
                     self.stats.bytes_dropped += len(mv)
                     return
             except OSError as e:
                 if e.errno in (errno.EIO, errno.EBADF):
-                    self._stop.set()
+                    stop.set()
                     return
                 raise
 
@@ -250,33 +396,83 @@ class VirtualGlove:
         cut = int(rng.integers(1, len(b) - 1))   # truncate
         return b"", bytes(b[:cut])
 
-    def _run(self) -> None:
+    def _corrupt(self, frame_bytes: bytes) -> bytes:
+        """``corrupt_fraction``: one byte damaged so the frame is certainly rejected and no
+        header appears where there was none (a header byte, or a sample's high byte, which
+        holds at most 0x0F and becomes 0x1_)."""
+        cfg = self.config
+        if not cfg.corrupt_fraction or self._rng.random() >= cfg.corrupt_fraction:
+            return frame_bytes
+        if self._first:     # a reader cannot tell it from the partial frame it opens on
+            return frame_bytes
+        b = bytearray(frame_bytes)
+        k = int(self._rng.integers(0, 4 + N_TAXELS))
+        if k < 4:
+            b[k] ^= 0x01 if b[k] == 0xFF else 0x10       # start flag / length field
+        else:
+            hi = 4 + 2 * (k - 4) + (1 if cfg.byte_order == "little" else 0)
+            b[hi] ^= 0x10
+        self.stats.frames_corrupted += 1
+        return bytes(b)
+
+    def _run(self, stop: threading.Event, master: int) -> None:
         cfg = self.config
         budget = line_rate_bytes_per_s(cfg.baudrate) if cfg.baudrate else None
         limit = cfg.frames
         if limit is None and cfg.duration_s is not None:
             limit = int(round(cfg.duration_s * cfg.rate_hz))
         try:
-            if "text" in cfg.faults:
+            if "text" in cfg.faults and self._i == 0:
                 for line in BOOT_LINES:
-                    self._write(line)
-            t0 = time.monotonic()
-            line_free = t0
-            i = 0
-            while not self._stop.is_set() and (limit is None or i < limit):
-                prefix, body = self._faulty(encode_frame(self.frame(i), cfg.byte_order))
-                data = prefix + body
+                    self._write(line, stop, master)
+            i = self._i
+            self._first = True
+            t0 = time.monotonic() - i / cfg.rate_hz
+            line_free = time.monotonic()
+            while not stop.is_set() and (limit is None or self.stats.frames_sent < limit):
+                with self._lock:
+                    reset, self._reset_pending = self._reset_pending, False
+                    stall_left = self._stall_until - time.monotonic()
+                    self._wake.clear()
+                if reset:                   # DTR toggled: the board reboots
+                    if cfg.boot_s and stop.wait(cfg.boot_s):
+                        break
+                    for line in BOOT_LINES:
+                        self._write(line, stop, master)
+                    i = self._i = 0
+                    self._first = True
+                    t0 = line_free = time.monotonic()
+                    continue
+                if stall_left > 0:          # firmware silent; then the next index, on time
+                    self._wake.wait(stall_left)
+                    t0 = time.monotonic() - i / cfg.rate_hz
+                    continue
                 due = max(t0 + i / cfg.rate_hz, line_free)
                 delay = due - time.monotonic()
-                if delay > 0 and self._stop.wait(delay):
-                    break
-                self._write(data)
+                if delay > 0 and self._wake.wait(delay):
+                    continue                # re-plan (reset / stall / stop) before sending
+                prefix, body = self._faulty(encode_frame(self.frame(i), cfg.byte_order))
+                data = prefix + self._corrupt(body)
+                self._write(data, stop, master)
+                self._first = False
                 if budget:
                     line_free = max(line_free, due) + len(data) / budget
                 self.stats.frames_sent += 1
                 i += 1
+                self._i = i
         finally:
-            self.done.set()
+            if not self._unplugging:
+                self.done.set()
+
+
+def _openpty() -> tuple[int, int, str]:
+    """A raw pty pair: (master fd, non-blocking; slave fd; slave path)."""
+    import tty
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    os.set_blocking(master, False)
+    return master, slave, os.ttyname(slave)
 
 
 def effective_rate(rate_hz: float, baudrate: int = DEFAULT_BAUD) -> float:

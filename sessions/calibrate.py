@@ -116,7 +116,11 @@ class SyncOutcome:
 def session_sync_streams(session: Session, stride: int = 2, max_points: int = 20000):
     """(t_glove_s, total force per glove frame, t_camera_s, camera clouds (camera frame, m),
     t0_ns) of an open session; times in seconds from its first glove frame. Depth frames are
-    subsampled by ``stride``; clouds above ``max_points`` are subsampled (fixed seed)."""
+    subsampled by ``stride``; clouds above ``max_points`` are subsampled (fixed seed).
+
+    The clouds are a generator that reads one camera frame from the file at a time, while the
+    session is open: ``calib.time_sync.sync_streams`` reduces each to one height as it comes,
+    so a 30-minute session syncs in bounded memory (``list(clouds)`` gives them all at once)."""
     g, c = session.glove, session.camera
     if g is None or not len(g):
         raise SyncError("the session has no glove frames")
@@ -141,7 +145,7 @@ def session_sync_streams(session: Session, stride: int = 2, max_points: int = 20
             pts = pts[rng.choice(len(pts), max_points, replace=False)]
         return np.asarray(pts, dtype=np.float64)
 
-    clouds = [cloud(i) for i in range(len(c))]
+    clouds = (cloud(i) for i in range(len(c)))
     return (tg_ns - t0) / 1e9, total, (tc_ns - t0) / 1e9, clouds, t0
 
 
@@ -150,7 +154,8 @@ def run_time_sync(job: SyncJob) -> SyncOutcome:
     with open_session(job.session) as s:
         extrinsics = job.extrinsics if job.extrinsics is not None else s.extrinsics
         tg, total, tc, clouds, t0 = session_sync_streams(s)
-    res = sync_streams(tg, total, tc, clouds, extrinsics, job.contact_m, job.max_lag_s)
+        # streamed: the clouds are read from the open file one frame at a time
+        res = sync_streams(tg, total, tc, clouds, extrinsics, job.contact_m, job.max_lag_s)
     res.t_ref_ns = int(t0) + int(round(res.t_ref_s * 1e9))
     doc = TimeOffset(res.offset_ns, res.drift_ppm, res.t_ref_ns, "xcorr",
                      {"correlation": res.peak, "events": res.n_events},

@@ -51,7 +51,7 @@ def set_extrinsics(path: str | Path, extrinsics, source: str = "") -> dict:
                                    f"close it first")
     text = json.dumps(doc, sort_keys=True)
     try:
-        f = h5py.File(p, "r+", libver="latest")
+        f = h5py.File(p, "r+", libver=F.LIBVER)
     except OSError as e:
         msg = first_line(e)
         raise F.SessionFormatError(f"cannot open {p} for writing: {msg}") from None

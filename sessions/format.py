@@ -20,7 +20,14 @@ from drivers.fileio import HDF5_MAGIC, SNIFF_BYTES, known_format  # noqa: F401  
 
 FORMAT_NAME = "vitam-session"
 FORMAT_MAJOR = 1
-FORMAT_MINOR = 1      # 1.1: camera extrinsics (root attributes extrinsics, extrinsics_source)
+FORMAT_MINOR = 2      # 1.1: camera extrinsics (root attributes extrinsics, extrinsics_source)
+# 1.2: /summary (the final summary, written without reopening the file), glove/t_receive_ns,
+#      colour frames (camera/color*), the glove decoder's counters in the summary, stall events
+
+LIBVER = ("v110", "v110")
+"""HDF5 library version bounds for every file this software writes or modifies: the 1.10 file
+format (superblock v3, what SWMR needs and the oldest that has it), readable by HDF5 1.10+ tools.
+HDF5 2.0's ``libver="latest"`` would use newer object formats that 1.10/1.12/1.14 tools refuse."""
 FORMAT_VERSION = f"{FORMAT_MAJOR}.{FORMAT_MINOR}"
 
 PARTIAL_SUFFIX = ".partial"
@@ -39,6 +46,7 @@ G_RAW = "glove/raw"              # (T, 24, 48) uint16 ADC counts
 G_T = "glove/t_host_ns"          # (T,) int64 host monotonic ns (commit marker: written last)
 G_SEQ = "glove/seq"              # (T,) int64 device sequence numbers
 G_FORCE = "glove/force"          # optional (T, 24, 48) float64: force as imported (HOT)
+G_TRECV = "glove/t_receive_ns"   # 1.2, optional (T,) int64 raw host receive time (-1: unknown)
 
 CAMERA = "camera"
 C_DEPTH = "camera/depth"         # (T, H, W) uint16 millimetres (kind "depth")
@@ -47,11 +55,23 @@ C_POINTS_END = "camera/points_end"   # (T,) int64 end offset of frame i's points
 C_T = "camera/t_host_ns"         # (T,) int64 host monotonic ns (commit marker: written last)
 C_TDEV = "camera/t_device_ns"    # (T,) int64 device clock ns
 C_SEQ = "camera/seq"             # (T,) int64 device sequence numbers
+# 1.2, optional: colour frames, one per camera frame (an empty entry when a frame has none),
+# compressed images (JPEG/PNG, attribute color_codec) concatenated like the point clouds.
+C_COLOR = "camera/color"         # (sum bytes,) uint8 encoded images
+C_COLOR_END = "camera/color_end" # (T,) int64 end offset of frame i's image in C_COLOR
+C_COLOR_T = "camera/color_t_host_ns"     # (T,) int64 host ns of the colour image (-1: none)
+C_COLOR_TDEV = "camera/color_t_device_ns"  # (T,) int64 device ns of the colour image (-1: none)
+
+SUMMARY = "summary"
+"""1.2: (n,) uint8, the UTF-8 JSON ``{"final": ..., "devices": ...}`` written at the stop. It is
+created empty before SWMR starts and filled by the writer before it closes, so finishing never
+reopens the file (a reader holding it open would make that fail). Empty: not finalised. Readers
+prefer it to the root attributes ``final``/``devices`` (which hold the summary in 1.0/1.1)."""
 
 EVENTS = "events"
 EVENT_DTYPE = np.dtype([("t_ns", "<i8"), ("kind", "S16"), ("detail", "S240")])
 EVENT_KINDS = ("start", "stop", "gap", "drop", "lost", "reconnect", "marker", "end",
-               "disk_full", "error", "note", "repaired", "imported")
+               "disk_full", "error", "note", "repaired", "imported", "stall")
 
 HOT = "hot"                      # ground truth of an imported HOT sequence (see hot_io.py)
 HOT_FILES = ("pointcloud", "points")
@@ -80,6 +100,41 @@ A_EXTRINSICS_SOURCE = "extrinsics_source"   # 1.1, optional: who stored it (comm
 G_CALIB = "calibration"          # attribute of /glove: GloveCalibration JSON snapshot
 C_INTRINSICS = "intrinsics"      # attribute of /camera: Intrinsics JSON (depth sessions)
 C_KIND = "kind"                  # attribute of /camera: "depth" | "points"
+C_COLOR_CODEC = "color_codec"    # 1.2, attribute of /camera: "jpeg" | "png" (colour recorded)
+C_COLOR_INTRINSICS = "color_intrinsics"   # 1.2, attribute of /camera: Intrinsics JSON of colour
+C_COLOR_DISTORTION = "color_distortion"   # 1.2, attribute of /camera: JSON list (OpenCV order)
+
+
+def read_summary(f) -> dict:
+    """``{"final": ..., "devices": ...}`` of an open session file: the /summary dataset when it
+    holds one (1.2), else the root attributes (1.0/1.1, and 1.2 files before the stop)."""
+    if SUMMARY in f:
+        ds = f[SUMMARY]
+        try:
+            ds.refresh()
+        except Exception:
+            pass
+        if ds.shape[0]:
+            try:
+                d = json.loads(bytes(ds[:]).decode("utf-8", "replace"))
+                if isinstance(d, dict):
+                    return {"final": d.get("final") or {}, "devices": d.get("devices") or {}}
+            except (json.JSONDecodeError, ValueError):
+                pass
+    return {"final": load_json_attr(f.attrs, A_FINAL, {}) or {},
+            "devices": load_json_attr(f.attrs, A_DEVICES, {}) or {}}
+
+
+def write_summary(f, final: dict | None, devices: dict | None) -> None:
+    """Fill /summary (it must exist; works under SWMR: a resize and a write of an existing
+    dataset). ``None`` keeps what the file has."""
+    cur = read_summary(f)
+    doc = {"final": cur["final"] if final is None else final,
+           "devices": cur["devices"] if devices is None else devices}
+    data = np.frombuffer(json_attr(doc).encode("utf-8"), dtype=np.uint8)
+    ds = f[SUMMARY]
+    ds.resize(len(data), axis=0)
+    ds[:] = data
 
 def software_version() -> str:
     try:

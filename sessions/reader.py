@@ -76,7 +76,7 @@ def _open_h5(path: Path):
             raise F.SessionFormatError(f"{path} is damaged or truncated (HDF5 cannot open it: "
                                        f"{msg})") from None
     try:
-        f = h5py.File(path, "r", swmr=True, libver="latest")
+        f = h5py.File(path, "r", swmr=True, libver=F.LIBVER)
     except Exception as e:
         msg = first_line(e)
         raise F.SessionFormatError(f"{path} is damaged (HDF5 cannot open it: {msg})") from None
@@ -124,6 +124,15 @@ class GloveStream:
     @property
     def seq(self) -> np.ndarray:
         return self._f[F.G_SEQ][: len(self)]
+
+    @property
+    def t_receive_ns(self) -> np.ndarray | None:
+        """Raw host receive time of each frame's last byte (format 1.2; -1 where the driver gave
+        none), beside ``t_host_ns`` (the stamp fitted against frame index); None when the file
+        does not store it."""
+        if F.G_TRECV not in self._f:
+            return None
+        return self._f[F.G_TRECV][: len(self)]
 
     @property
     def calibration(self):
@@ -251,6 +260,57 @@ class CameraStream:
     def seq(self) -> np.ndarray:
         return self._f[F.C_SEQ][: len(self)]
 
+    # ---- colour (format 1.2) -------------------------------------------------------------------
+    @property
+    def has_color(self) -> bool:
+        """True when colour frames were recorded (format 1.2)."""
+        return F.C_COLOR_END in self._f
+
+    @property
+    def color_intrinsics(self):
+        """Intrinsics of the colour images (their own, not the depth's), or None."""
+        if not self.has_color:
+            return None
+        d = F.load_json_attr(self._f[F.CAMERA].attrs, F.C_COLOR_INTRINSICS)
+        return Intrinsics(**d) if d else None
+
+    @property
+    def color_distortion(self) -> np.ndarray | None:
+        """Distortion coefficients of the colour camera (OpenCV order), or None."""
+        if not self.has_color:
+            return None
+        d = F.load_json_attr(self._f[F.CAMERA].attrs, F.C_COLOR_DISTORTION)
+        return None if d is None else np.asarray(d, dtype=np.float64)
+
+    @property
+    def color_t_host_ns(self) -> np.ndarray | None:
+        """Host time of each frame's colour image (-1: the frame has none); None without colour."""
+        return self._f[F.C_COLOR_T][: len(self)] if self.has_color else None
+
+    @property
+    def color_t_device_ns(self) -> np.ndarray | None:
+        return self._f[F.C_COLOR_TDEV][: len(self)] if self.has_color else None
+
+    def color(self, i: int) -> np.ndarray | None:
+        """Frame i's colour image, decoded: (H', W', 3) uint8 BGR; None when frame i has none.
+        SessionFormatError when the session recorded no colour."""
+        if not self.has_color:
+            raise F.SessionFormatError(f"{self._s.path}: no colour frames recorded")
+        i = _check_index(i, len(self), "camera")
+        ends = self._f[F.C_COLOR_END]
+        start = int(ends[i - 1]) if i > 0 else 0
+        end = int(ends[i])
+        if end <= start:
+            return None
+        import cv2
+
+        buf = np.asarray(self._f[F.C_COLOR][start:end], dtype=np.uint8)
+        img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+        if img is None:
+            raise F.SessionFormatError(f"{self._s.path}: colour image of camera frame {i} "
+                                       f"cannot be decoded")
+        return img
+
     def depth(self, index=slice(None)) -> np.ndarray:
         if self.kind != "depth":
             raise F.SessionFormatError("this session's camera stream holds point clouds, not depth")
@@ -362,7 +422,7 @@ class Session:
 
     def refresh(self) -> None:
         """See frames appended since opening (live files written in SWMR mode)."""
-        for name in _stream_datasets(self.f) + [F.EVENTS, F.STATE]:
+        for name in _stream_datasets(self.f) + [F.EVENTS, F.STATE, F.SUMMARY]:
             try:
                 self.f[name].refresh()
             except Exception:
@@ -387,7 +447,9 @@ class Session:
 
     @property
     def devices(self) -> dict:
-        return F.load_json_attr(self.f.attrs, F.A_DEVICES, {})
+        """Device descriptions: as they were at the stop (``/summary``, 1.2) when the file is
+        finished, else as written at the start."""
+        return F.read_summary(self.f)["devices"]
 
     @property
     def config(self) -> dict:
@@ -395,7 +457,9 @@ class Session:
 
     @property
     def final(self) -> dict:
-        return F.load_json_attr(self.f.attrs, F.A_FINAL, {})
+        """The summary written at the stop (``/summary`` in 1.2, the root attribute before);
+        {} while recording or after an interruption."""
+        return F.read_summary(self.f)["final"]
 
     @property
     def state(self) -> str:
@@ -531,6 +595,7 @@ class Session:
         out["events"] = kinds
         out["markers"] = [e.detail for e in evs if e.kind == "marker"]
         t_all = []
+        final = self.final
         for name, st in (("glove", self.glove), ("camera", self.camera)):
             if st is None:
                 continue
@@ -549,8 +614,22 @@ class Session:
                 t_all += [int(t[0]), int(t[-1])]
             seq = st.seq
             d["seq_gaps"] = int(np.sum(np.maximum(np.diff(seq) - 1, 0))) if n >= 2 else 0
-            d["dropped"] = int(self.final.get("dropped", {}).get(name, d["seq_gaps"]))
+            d["dropped"] = int(final.get("dropped", {}).get(name, d["seq_gaps"]))
+            for key in ("lost", "not_recorded"):          # 1.2: per cause, unrecordable
+                if name in final.get(key, {}):
+                    d[key] = final[key][name]
+            if name in final.get("decoder", {}):
+                d["decoder"] = final["decoder"][name]
+            if name in final.get("failed", {}):
+                d["failed"] = final["failed"][name]
+            if name == "camera" and st.has_color:
+                d["color"] = {"frames": int(np.sum(st.color_t_host_ns >= 0)),
+                              "codec": _attr_str(self.f[F.CAMERA].attrs.get(F.C_COLOR_CODEC))}
+            if name == "glove" and st.t_receive_ns is not None:
+                d["t_receive_ns"] = True
             out["streams"][name] = d
+        if final:
+            out["clean"] = bool(final.get("clean", False))
         out["duration_s"] = (max(t_all) - min(t_all)) / 1e9 if t_all else 0.0
         if self.glove is not None and self.camera is not None and len(self.camera):
             _, _, skew = self.pair_indices(None)
@@ -576,9 +655,16 @@ class Session:
         return out
 
 
+GLOVE_FRAME_DATASETS = (F.G_RAW, F.G_T, F.G_SEQ, F.G_FORCE, F.G_TRECV)
+CAMERA_FRAME_DATASETS = (F.C_DEPTH, F.C_POINTS_END, F.C_T, F.C_TDEV, F.C_SEQ, F.C_COLOR_END,
+                         F.C_COLOR_T, F.C_COLOR_TDEV)
+"""The per-frame datasets of each stream (one entry per frame): a stream's frame count is the
+shortest of them."""
+
+
 def _stream_datasets(f) -> list[str]:
-    return [n for n in (F.G_RAW, F.G_T, F.G_SEQ, F.G_FORCE, F.C_DEPTH, F.C_POINTS,
-                        F.C_POINTS_END, F.C_T, F.C_TDEV, F.C_SEQ) if n in f]
+    return [n for n in GLOVE_FRAME_DATASETS + CAMERA_FRAME_DATASETS + (F.C_POINTS, F.C_COLOR)
+            if n in f]
 
 
 def stream_counts(f) -> dict:
@@ -586,17 +672,22 @@ def stream_counts(f) -> dict:
     datasets; for point clouds also no frame whose end offset lies beyond the stored points."""
     out = {"glove": 0, "camera": 0}
     if F.GLOVE in f:
-        names = [n for n in (F.G_RAW, F.G_T, F.G_SEQ, F.G_FORCE) if n in f]
+        names = [n for n in GLOVE_FRAME_DATASETS if n in f]
         out["glove"] = min(f[n].shape[0] for n in names) if names else 0
     if F.CAMERA in f:
-        names = [n for n in (F.C_DEPTH, F.C_POINTS_END, F.C_T, F.C_TDEV, F.C_SEQ) if n in f]
+        names = [n for n in CAMERA_FRAME_DATASETS if n in f]
         n = min(f[k].shape[0] for k in names) if names else 0
-        if F.C_POINTS_END in f and n:
-            ends = f[F.C_POINTS_END][:n]
-            total = f[F.C_POINTS].shape[0]
-            n = int(np.searchsorted(ends, total, side="right"))
+        for end_name, data_name in ((F.C_POINTS_END, F.C_POINTS), (F.C_COLOR_END, F.C_COLOR)):
+            if end_name in f and n:
+                ends = f[end_name][:n]
+                total = f[data_name].shape[0]
+                n = min(n, int(np.searchsorted(ends, total, side="right")))
         out["camera"] = n
     return out
+
+
+def _attr_str(v) -> str:
+    return v.decode() if isinstance(v, bytes) else ("" if v is None else str(v))
 
 
 def _check_index(i, n: int, what: str) -> int:
@@ -636,7 +727,7 @@ def set_time_offset(path: str | Path, offset_ns: int, drift_ppm: float = 0.0,
     if state == "recording":
         raise F.SessionFormatError(f"{path} is still being recorded or was interrupted; "
                                    f"repair it first ('capture validate --repair')")
-    with h5py.File(path, "r+", libver="latest") as f:
+    with h5py.File(path, "r+", libver=F.LIBVER) as f:
         f.attrs[F.A_OFFSET] = int(offset_ns)
         f.attrs[F.A_DRIFT] = float(drift_ppm)
         f.attrs[F.A_OFFSET_SOURCE] = str(source)

@@ -29,6 +29,8 @@ from calib.files import Extrinsics
 from drivers.errors import CalibrationError, first_line
 from drivers.glove_convert import GloveCalibration, default_calibration
 from drivers.glove_spec import DEFAULT_BAUD
+from drivers.oak import oak_settings_for
+from drivers.sources import GLOVE_LINK_SETTINGS
 from drivers.virtual_glove import VirtualGloveConfig
 
 from .record_types import RecorderConfig, RecorderStatus
@@ -70,7 +72,10 @@ class RecordRequest:
     itself does so (glove on a port or URL, OAK camera); False leaves devices as they are built
     (the recorder's retry loop still re-opens a lost device every
     ``recorder.reconnect_interval_s``). recorder: the recorder's settings; ``duration_s`` and
-    ``disk_reserve_bytes`` above replace its fields of the same name.
+    ``disk_reserve_bytes`` above replace its fields of the same name. glove_settings: further
+    link settings of a glove on a port or URL (``drivers.sources.GLOVE_LINK_SETTINGS``:
+    ``exclusive``, ``dtr``, ``rts``, ``stall_timeout_s``, ...). camera_settings: config fields of
+    the camera (``drivers.oak.OakConfig`` fields for an OAK, ``capture record --oak-*``).
     """
 
     out: str | Path | None = None
@@ -88,6 +93,8 @@ class RecordRequest:
     replay_loop: bool = False
     reconnect: bool = True
     recorder: RecorderConfig = field(default_factory=RecorderConfig)
+    glove_settings: dict = field(default_factory=dict)
+    camera_settings: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.glove = _spec(self.glove)
@@ -107,12 +114,27 @@ class RecordRequest:
         if self.extrinsics is not None and self.camera is None:
             raise ValueError("camera extrinsics given but no camera to record")
         self.out = Path(self.out) if self.out is not None else default_out()
+        if self.out.is_dir():
+            raise ValueError(f"{self.out} is a directory; --out names the session file to "
+                             f"write (e.g. {self.out / 'session.h5'})")
         if self.out.suffix != ".h5":
             raise ValueError(f"{self.out}: a session file name must end in .h5")
         if not isinstance(self.metadata, dict):
             raise ValueError("recording metadata must be a dict (subject, object, task, notes)")
         if not isinstance(self.recorder, RecorderConfig):
             raise ValueError("recorder settings must be a RecorderConfig")
+        self.glove_settings = dict(self.glove_settings or {})
+        self.camera_settings = dict(self.camera_settings or {})
+        unknown = set(self.glove_settings) - set(GLOVE_LINK_SETTINGS) - {"emulator_config"}
+        if unknown:
+            raise ValueError(f"unknown glove settings: {', '.join(sorted(unknown))}")
+        if self.glove_settings and self.glove in (None, "emulated"):
+            raise ValueError("glove link settings apply to a glove on a port or URL, not to "
+                             f"{self.glove or 'no glove'}")
+        if self.camera_settings:
+            if self.camera is None:
+                raise ValueError("camera settings given but no camera to record")
+            oak_settings_for(self.camera, self.camera_settings)   # one-line ValueError
 
     def recorder_config(self) -> RecorderConfig:
         return replace(self.recorder, duration_s=self.duration_s,
@@ -172,14 +194,15 @@ def open_devices(req: RecordRequest) -> RecordDevices:
             emu = VirtualGloveConfig(rate_hz=req.glove_rate_hz,
                                      baudrate=0 if req.glove_rate_hz > 39 else 921600)
             devs.glove = open_glove(req.glove, baudrate=int(req.glove_baud),
-                                    reconnect=req.reconnect and not emulated, emulator_config=emu)
+                                    reconnect=req.reconnect and not emulated, emulator_config=emu,
+                                    **req.glove_settings)
             devs.configs["glove"] = devs.glove.config
             if emulated:
                 devs.configs["glove_emulator"] = emu
         kw = {}
         if req.camera is not None and req.camera.startswith("replay:"):
             kw = {"rate_hz": req.replay_rate_hz, "loop": req.replay_loop}
-        devs.camera = open_camera(req.camera, **kw)
+        devs.camera = open_camera(req.camera, **kw, **req.camera_settings)
     except BaseException:
         devs.close()
         raise

@@ -10,6 +10,8 @@ from __future__ import annotations
 import time
 from dataclasses import asdict, dataclass, is_dataclass
 
+import numpy as np
+
 from drivers.camera import DepthFrame
 from drivers.glove_convert import default_calibration
 
@@ -26,6 +28,7 @@ class CameraLayout:
     shape: tuple[int, int] | None = None
     intrinsics: dict | None = None
     points_frame: str = "camera"
+    color: dict | None = None         # colour recorded (the first frame has one): SessionWriter's
 
     @classmethod
     def of(cls, first_frame) -> "CameraLayout":
@@ -33,8 +36,20 @@ class CameraLayout:
             return cls()
         if isinstance(first_frame, DepthFrame):
             return cls("depth", tuple(first_frame.depth.shape[:2]),
-                       first_frame.intrinsics.to_dict())
+                       first_frame.intrinsics.to_dict(), color=color_layout(first_frame))
         return cls("points", points_frame=str(getattr(first_frame, "frame", "camera")))
+
+
+def color_layout(frame) -> dict | None:
+    """The colour settings for SessionWriter from a depth frame that carries ``color`` (its own
+    intrinsics and distortion when the driver gives them), or None (no colour)."""
+    if getattr(frame, "color", None) is None:
+        return None
+    ci = getattr(frame, "color_intrinsics", None)
+    cd = getattr(frame, "color_distortion", None)
+    return {"codec": "jpeg", "quality": 90,
+            "intrinsics": None if ci is None else ci.to_dict(),
+            "distortion": None if cd is None else [float(x) for x in np.ravel(cd)]}
 
 
 def describe(dev) -> dict:

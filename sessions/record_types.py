@@ -31,9 +31,12 @@ class StreamStatus:
     frames: int = 0            # frames written to the file
     received: int = 0          # frames received from the device
     rate_hz: float = 0.0
-    dropped: int = 0           # driver queue overflows + recorder overflows + seq gaps
-    gaps: int = 0              # gap events (sequence jumps)
-    state: str = "-"
+    dropped: int = 0           # frames lost, each once: the sum of ``lost``
+    gaps: int = 0              # gap events (sequence jumps not explained by counted drops)
+    state: str = "-"           # the device's state, or ended | failed
+    lost: dict = field(default_factory=dict)   # frames lost per cause (record_streams.LOSS_CAUSES)
+    not_recorded: int = 0      # received but not storable (camera missed the first-frame timeout)
+    note: str | None = None    # why, when something is wrong with this stream
 
 
 @dataclass
@@ -59,7 +62,8 @@ class RecorderStatus:
         for name, st in self.streams.items():
             unit = "Hz" if name == "glove" else "fps"
             parts.append(f"{name} {st.rate_hz:5.1f} {unit} {st.frames} fr {st.dropped} drop"
-                         + ("" if st.state in ("streaming", "-") else f" [{st.state}]"))
+                         + ("" if st.state in ("streaming", "-") else f" [{st.state}]")
+                         + (f" [{st.note}]" if st.note else ""))
         if self.skew_ms is not None:
             parts.append(f"skew {self.skew_ms:+.1f} ms")
         parts.append(f"{self.file_bytes / 1e6:.1f} MB")

@@ -35,7 +35,10 @@ def check_output(final_path: Path, partial_path: Path) -> None:
     """Refuse to start when the file or its ``.partial`` exists, or the folder cannot be made or
     written (FileExistsError / PermissionError / OSError, one line each)."""
     for p in (final_path, partial_path):
-        if p.exists():
+        if p.is_dir():
+            raise IsADirectoryError(f"{p} is a directory; --out names the session file to "
+                                    f"write (e.g. {p / 'session.h5'})")
+        if p.exists() or p.is_symlink():
             what = "an interrupted recording (run 'capture validate --repair')" \
                 if p == partial_path else "a file"
             raise FileExistsError(f"{p} already exists ({what}); choose another --out")
@@ -46,6 +49,30 @@ def check_output(final_path: Path, partial_path: Path) -> None:
         raise OSError(f"cannot create directory {parent}: {e.strerror or e}") from None
     if not os.access(parent, os.W_OK | os.X_OK):
         raise PermissionError(f"cannot write to {parent}: permission denied")
+    # Try it: some folders refuse new files whatever their permission bits say (/proc, /sys,
+    # a read-only mount).
+    try:
+        fd = os.open(partial_path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+    except FileExistsError:
+        raise FileExistsError(f"{partial_path} already exists; choose another --out") from None
+    except OSError as e:
+        raise OSError(f"cannot create files in {parent}: {_create_reason(e)}") from None
+    os.close(fd)
+    os.unlink(partial_path)
+
+
+def _create_reason(e: OSError) -> str:
+    import errno
+
+    if e.errno == errno.EROFS:
+        return "read-only filesystem"
+    if e.errno in (errno.EACCES, errno.EPERM):
+        return "permission denied"
+    if e.errno == errno.ENOSPC:
+        return "no space left on device"
+    if e.errno in (errno.ENOENT, errno.EINVAL, errno.EOPNOTSUPP):
+        return "this filesystem does not hold regular files (choose a folder on a disk)"
+    return e.strerror or str(e)
 
 
 def file_size(p: Path) -> int:
@@ -102,6 +129,7 @@ class WriteLoop:
         self.cam_buf: list = []
         self.ev_buf: list = []
         self.cam_shape = None if w.camera_kind != "depth" else tuple(w.f[F.C_DEPTH].shape[1:])
+        self._late_said = False
 
     def run(self, early: list) -> None:
         cfg = self.cfg
@@ -156,13 +184,27 @@ class WriteLoop:
             self.glove_buf.append(obj)
         elif kind == "camera":
             w = self.w
+            st = self.streams["camera"]
             if w.camera_kind is None:
-                self.streams["camera"].dropped += 1
+                # The camera missed the first-frame timeout: the file has no camera datasets
+                # (none can be added under SWMR). Say so once, count apart, keep the glove.
+                st.not_recorded += 1
+                if not self._late_said:
+                    self._late_said = True
+                    st.note = ("not recorded: first frame came after the "
+                               f"{self.cfg.first_frame_timeout_s:g} s first-frame timeout")
+                    self.ev_buf.append((time.monotonic_ns(), "error",
+                                        f"camera: first frame (seq {obj.seq}) arrived after the "
+                                        f"{self.cfg.first_frame_timeout_s:g} s first-frame "
+                                        f"timeout; the camera is not recorded in this session "
+                                        f"(its frames are counted as not_recorded, the glove "
+                                        f"keeps recording)"))
             elif (w.camera_kind == "depth") != isinstance(obj, DepthFrame) or (
                     self.cam_shape is not None and obj.depth.shape[:2] != self.cam_shape):
-                self.streams["camera"].dropped += 1
+                st.not_recorded += 1
                 self.ev_buf.append((time.monotonic_ns(), "drop",
-                                    f"camera: frame seq {obj.seq} has another kind/size; dropped"))
+                                    f"camera: frame seq {obj.seq} has another kind/size; not "
+                                    f"recorded"))
             else:
                 self.cam_buf.append(obj)
         elif kind == "event":
@@ -173,7 +215,8 @@ class WriteLoop:
         if self.glove_buf:
             g = self.glove_buf
             w.append_glove(np.stack([x.raw for x in g]), [x.t_host_ns for x in g],
-                           [x.seq for x in g])
+                           [x.seq for x in g],
+                           t_receive_ns=[getattr(x, "t_receive_ns", None) for x in g])
             self.streams["glove"].wrote(len(g))
             g.clear()
         if self.cam_buf:
@@ -182,7 +225,11 @@ class WriteLoop:
             td = [x.t_device_ns for x in c]
             sq = [x.seq for x in c]
             if w.camera_kind == "depth":
-                w.append_depth(np.stack([x.depth for x in c]), th, td, sq)
+                w.append_depth(np.stack([x.depth for x in c]), th, td, sq,
+                               color=[getattr(x, "color", None) for x in c],
+                               color_t_host_ns=[getattr(x, "color_t_host_ns", None) for x in c],
+                               color_t_device_ns=[getattr(x, "color_t_device_ns", None)
+                                                  for x in c])
             else:
                 w.append_points([x.points for x in c], th, td, sq)
             self.streams["camera"].wrote(len(c))
@@ -196,16 +243,35 @@ def finalise(w: SessionWriter, streams: dict[str, StreamState], t_start: float |
              final_path: Path) -> Path:
     """The stop event, the final summary, the clean-state flag and the rename to the final
     name. Returns the final path."""
-    counts = {n: st.written for n, st in streams.items()}
-    drops = {n: st.dropped for n, st in streams.items()}
-    elapsed = time.monotonic() - (t_start or time.monotonic())
+    final = final_summary(streams, t_start)
+    counts = final["frames"]
     w.add_events([(time.monotonic_ns(), "stop",
                    "recording stopped: " + ", ".join(f"{n} {c} frames" for n, c in counts.items()))])
     w.flush()
-    final = {"stop_utc": utc_iso(), "duration_s": elapsed, "frames": counts,
-             "dropped": drops, "clean": True}
     devices = {n: describe(st.device) for n, st in streams.items()}
     return w.close(final=final, devices=devices, final_name=final_path)
+
+
+def final_summary(streams: dict[str, StreamState], t_start: float | None) -> dict:
+    """The ``final`` summary (docs/session-format.md): counts, losses per cause (each lost frame
+    once; ``dropped`` is their sum), frames not recordable, failed streams, the glove decoder's
+    counters. ``clean``: stopped on request/duration/end with every stream's thread alive."""
+    elapsed = time.monotonic() - (t_start or time.monotonic())
+    failed = {n: st.failed for n, st in streams.items() if st.failed}
+    final = {"stop_utc": utc_iso(), "duration_s": elapsed,
+             "frames": {n: st.written for n, st in streams.items()},
+             "received": {n: st.received for n, st in streams.items()},
+             "dropped": {n: st.dropped for n, st in streams.items()},
+             "lost": {n: dict(st.lost) for n, st in streams.items()},
+             "not_recorded": {n: st.not_recorded for n, st in streams.items()},
+             "clean": not failed}
+    if failed:
+        final["failed"] = failed
+    dec = {n: st.decoder_counters() for n, st in streams.items()}
+    dec = {n: d for n, d in dec.items() if d}
+    if dec:
+        final["decoder"] = dec
+    return final
 
 
 def failure_message(w: SessionWriter | None, e: BaseException, partial_path: Path) -> str:

@@ -196,6 +196,10 @@ class Recorder:
                       on_disk_short=self._set_error).run(early)
             self.result_path = finalise(writer, self.streams, self._t_start, self.final_path)
             self._state = "stopped"
+            failed = [st.failed for st in self.streams.values() if st.failed]
+            if failed and self.error is None:
+                self.error = (f"{failed[0]}; the recording is saved in {self.result_path} "
+                              f"(marked not clean)")
         except BaseException as e:  # report, keep what is on disk
             self.error = failure_message(writer, e, self.path)
             if writer is not None:
@@ -227,6 +231,8 @@ class Recorder:
             early.append(item)
             if item[0] == "camera":
                 return item[1], early
+        self.streams["camera"].note = (f"not recorded: no frame within "
+                                       f"{self.cfg.first_frame_timeout_s:g} s")
         return None, early
 
     def _create_writer(self, cam: CameraLayout) -> SessionWriter:
@@ -237,7 +243,8 @@ class Recorder:
         w = SessionWriter(self.path, glove="glove" in self.streams, camera_kind=cam.kind,
                           depth_shape=cam.shape, intrinsics=cam.intrinsics,
                           points_frame=cam.points_frame, attrs=attrs, glove_attrs=g_attrs,
-                          config=self.cfg.writer)
+                          config=self.cfg.writer, glove_receive_times="glove" in self.streams,
+                          color=cam.color)
         w.add_events(opening_events(list(self.streams), attrs, self.extrinsics, cam, self.cfg))
         return w
 

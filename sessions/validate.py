@@ -26,8 +26,8 @@ from drivers.errors import first_line
 from drivers.fileio import HDF5_MAGIC
 
 from . import format as F
-from .reader import Session, stream_counts
-from .writer import utc_iso
+from .reader import CAMERA_FRAME_DATASETS, GLOVE_FRAME_DATASETS, Session, stream_counts
+from .writer import fsync_path, utc_iso
 
 LIVE_WINDOW_S = 3.0
 
@@ -72,8 +72,8 @@ def validate(path: str | Path, quick: bool = False) -> Report:
     with s:
         f = s.f
         rep.state = s.state
-        for name in (F.G_RAW, F.G_T, F.G_SEQ, F.G_FORCE, F.C_DEPTH, F.C_POINTS_END, F.C_T, F.C_TDEV,
-                     F.C_SEQ, F.C_POINTS, F.EVENTS):
+        for name in GLOVE_FRAME_DATASETS + CAMERA_FRAME_DATASETS + (F.C_POINTS, F.C_COLOR,
+                                                                    F.EVENTS):
             if name in f:
                 rep.lengths[name] = int(f[name].shape[0])
         try:
@@ -102,7 +102,7 @@ def validate(path: str | Path, quick: bool = False) -> Report:
             rep.problems.append(f"camera extrinsics: {first_line(e)}")
         try:
             evs = s.events
-            for kind in ("drop", "gap", "lost", "disk_full", "error"):
+            for kind in ("drop", "gap", "lost", "stall", "disk_full", "error"):
                 n = sum(1 for e in evs if e.kind == kind)
                 if n:
                     rep.warnings.append(f"{n} '{kind}' event(s)")
@@ -121,11 +121,17 @@ def validate(path: str | Path, quick: bool = False) -> Report:
             rep.problems.append(f"unknown state flag {rep.state}")
         else:
             # A finalised file has equal lengths in each stream.
-            for stream, names in (("glove", (F.G_RAW, F.G_T, F.G_SEQ, F.G_FORCE)),
-                                  ("camera", (F.C_DEPTH, F.C_POINTS_END, F.C_T, F.C_TDEV, F.C_SEQ))):
+            for stream, names in (("glove", GLOVE_FRAME_DATASETS),
+                                  ("camera", CAMERA_FRAME_DATASETS)):
                 ls = {rep.lengths[n] for n in names if n in rep.lengths}
                 if len(ls) > 1:
                     rep.problems.append(f"{stream}: datasets of unequal length {sorted(ls)}")
+            if p.name.endswith(F.PARTIAL_SUFFIX) and not rep.problems:
+                # Closed, but the rename to the final name did not happen (a stop that failed
+                # after the close, or a 1.1 recorder whose final reopen was refused).
+                rep.problems.append(f"finished but not renamed (still {p.name}): run "
+                                    f"'capture validate --repair {p}'")
+                rep.repairable = True
     rep.sound = not rep.problems
     return rep
 
@@ -202,6 +208,8 @@ def repair(path: str | Path, out: str | Path | None = None, force: bool = False)
     rep = validate(src_path, quick=True)
     if rep.state in ("closed", "repaired") and rep.sound:
         return src_path
+    if rep.state in ("closed", "repaired") and rep.repairable:
+        return _finish_closed(src_path, Path(out) if out is not None else F.final_path(src_path))
     if rep.state != "recording":
         raise F.SessionFormatError(f"{src_path} cannot be repaired: "
                                    f"{rep.problems[0] if rep.problems else 'unknown state'}")
@@ -224,7 +232,7 @@ def repair(path: str | Path, out: str | Path | None = None, force: bool = False)
         with Session(open_path) as s:
             src = s.f
             counts = count_fn(src)
-            with h5py.File(tmp, "x", libver="latest") as dst:
+            with h5py.File(tmp, "x", libver=F.LIBVER) as dst:
                 for k, v in src.attrs.items():
                     dst.attrs[k] = v
                 for name in src:
@@ -237,10 +245,12 @@ def repair(path: str | Path, out: str | Path | None = None, force: bool = False)
                 detail = (f"repaired from {src_path.name}: {counts['glove']} glove, "
                           f"{counts['camera']} camera frames kept")
                 ev[n] = (time.monotonic_ns(), b"repaired", detail.encode()[:240])
-                final = F.load_json_attr(src.attrs, F.A_FINAL, {}) or {}
+                final = F.read_summary(src)["final"] or {}
                 final.update({"clean": False, "repaired_utc": _utc(), "frames": counts,
                               "repaired_from": str(src_path.name)})
                 dst.attrs[F.A_FINAL] = F.json_attr(final)
+                if F.SUMMARY in dst:
+                    F.write_summary(dst, final, None)
             last = _fingerprint(s, counts)
         with Session(tmp) as chk:   # verify before touching the original
             if stream_counts(chk.f) != counts or _fingerprint(chk) != last:
@@ -258,17 +268,54 @@ def repair(path: str | Path, out: str | Path | None = None, force: bool = False)
     return dest
 
 
+def _finish_closed(src: Path, dest: Path) -> Path:
+    """A closed file left under its ``.partial`` name: fill a missing summary (a 1.1 recorder
+    whose final reopen failed), fsync, rename to ``dest``. The frames are not touched."""
+    import h5py
+
+    if dest != src and dest.exists():
+        raise FileExistsError(f"{dest} already exists; give another output with --out")
+    with Session(src) as s:
+        counts = stream_counts(s.f)
+        has_final = bool(s.final)
+    if not has_final:
+        if is_live(src):
+            raise F.SessionFormatError(f"{src} is open in another process; close it first")
+        try:
+            f = h5py.File(src, "r+", libver=F.LIBVER)
+        except OSError as e:
+            raise F.SessionFormatError(f"cannot open {src} for writing: {first_line(e)}") from None
+        with f:
+            final = {"clean": True, "frames": counts, "finished_utc": _utc(),
+                     "finished_by": "validate --repair (the stop did not rename the file)"}
+            if F.SUMMARY in f:
+                F.write_summary(f, final, None)
+            else:
+                f.attrs[F.A_FINAL] = F.json_attr(final)
+            ev = f[F.EVENTS]
+            n = ev.shape[0]
+            ev.resize(n + 1, axis=0)
+            ev[n] = (time.monotonic_ns(), b"repaired",
+                     f"finished from {src.name}: closed but not renamed".encode()[:240])
+    fsync_path(src)
+    if dest != src:
+        os.replace(src, dest)
+        fsync_path(dest.parent)
+    return dest
+
+
 def _trim(dst, counts: dict) -> None:
     ng, nc = counts["glove"], counts["camera"]
-    for name in (F.G_RAW, F.G_T, F.G_SEQ, F.G_FORCE):
+    for name in GLOVE_FRAME_DATASETS:
         if name in dst and dst[name].shape[0] != ng:
             dst[name].resize(ng, axis=0)
-    for name in (F.C_DEPTH, F.C_POINTS_END, F.C_T, F.C_TDEV, F.C_SEQ):
+    for name in CAMERA_FRAME_DATASETS:
         if name in dst and dst[name].shape[0] != nc:
             dst[name].resize(nc, axis=0)
-    if F.C_POINTS in dst:
-        total = int(dst[F.C_POINTS_END][nc - 1]) if nc else 0
-        dst[F.C_POINTS].resize(total, axis=0)
+    for end_name, data_name in ((F.C_POINTS_END, F.C_POINTS), (F.C_COLOR_END, F.C_COLOR)):
+        if data_name in dst:
+            total = int(dst[end_name][nc - 1]) if nc else 0
+            dst[data_name].resize(total, axis=0)
 
 
 def _fingerprint(s: Session, counts: dict | None = None) -> tuple:

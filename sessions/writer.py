@@ -62,6 +62,9 @@ class SessionWriter:
 
     camera_kind: None (no camera), "depth" (needs depth_shape (H, W) and intrinsics) or
     "points" (points_dtype, float32 for live data, the source dtype for imports).
+    glove_receive_times: store each glove frame's raw receive time (``glove/t_receive_ns``).
+    color: record colour frames beside the depth (format 1.2): ``{"codec": "jpeg"|"png",
+    "quality": 90, "intrinsics": dict|None, "distortion": list|None}``.
     """
 
     def __init__(self, path: str | Path, *, glove: bool = True, glove_force: bool = False,
@@ -69,7 +72,8 @@ class SessionWriter:
                  intrinsics: dict | None = None, points_dtype="float32",
                  points_frame: str = "camera", attrs: dict | None = None,
                  glove_attrs: dict | None = None, camera_attrs: dict | None = None,
-                 config: WriterConfig | None = None, overwrite: bool = False) -> None:
+                 config: WriterConfig | None = None, overwrite: bool = False,
+                 glove_receive_times: bool = False, color: dict | None = None) -> None:
         import h5py
 
         self.cfg = config or WriterConfig()
@@ -80,9 +84,18 @@ class SessionWriter:
         self.camera_kind = camera_kind
         self._closed = False
         self._ds: dict = {}      # open dataset handles, kept for the file's lifetime
+        self.color = dict(color) if color else None
+        if self.color is not None:
+            self.color.setdefault("codec", "jpeg")
+            self.color.setdefault("quality", 90)
+            if self.color["codec"] not in ("jpeg", "png"):
+                raise ValueError(f"unknown colour codec {self.color['codec']!r} (jpeg or png)")
+            if camera_kind != "depth":
+                raise ValueError("colour frames are recorded with a depth camera only")
+        self._color_total = 0
         mode = "w" if overwrite else "x"
         try:
-            self.f = h5py.File(self.path, mode, libver="latest")
+            self.f = h5py.File(self.path, mode, libver=F.LIBVER)
         except FileExistsError:
             raise FileExistsError(f"{self.path} already exists (refusing to overwrite a recording)") from None
         except OSError as e:
@@ -92,7 +105,7 @@ class SessionWriter:
         try:
             self._create_layout(glove, glove_force, camera_kind, depth_shape, intrinsics,
                                 points_dtype, points_frame, attrs or {}, glove_attrs or {},
-                                camera_attrs or {})
+                                camera_attrs or {}, glove_receive_times)
             if self.cfg.swmr:
                 self.f.swmr_mode = True
             self.f.flush()
@@ -105,7 +118,8 @@ class SessionWriter:
 
     # ---- layout -----------------------------------------------------------------------------
     def _create_layout(self, glove, glove_force, camera_kind, depth_shape, intrinsics,
-                       points_dtype, points_frame, attrs, glove_attrs, camera_attrs) -> None:
+                       points_dtype, points_frame, attrs, glove_attrs, camera_attrs,
+                       glove_receive_times) -> None:
         f, cfg = self.f, self.cfg
         now = time.time_ns()
         root = {F.A_FORMAT: F.FORMAT_NAME, F.A_VERSION: F.FORMAT_VERSION,
@@ -120,6 +134,7 @@ class SessionWriter:
         # The state flag and the final summary are datasets/attrs that exist from the start:
         # SWMR forbids creating objects later.
         f.create_dataset(F.STATE, data=np.array([F.STATE_RECORDING], dtype=np.int8))
+        f.create_dataset(F.SUMMARY, shape=(0,), maxshape=(None,), dtype=np.uint8, chunks=(4096,))
         f.create_dataset(F.EVENTS, shape=(0,), maxshape=(None,), dtype=F.EVENT_DTYPE,
                          chunks=(256,))
         ts = dict(shape=(0,), maxshape=(None,), dtype=np.int64, chunks=(4096,))
@@ -135,6 +150,8 @@ class SessionWriter:
                                  dtype=np.float64, chunks=(c, 24, 48),
                                  **_filters("gzip", 4))
             f.create_dataset(F.G_SEQ, **ts)
+            if glove_receive_times:
+                f.create_dataset(F.G_TRECV, **ts)
             f.create_dataset(F.G_T, **ts)
         if camera_kind is not None:
             cg = f.create_group(F.CAMERA)
@@ -150,6 +167,16 @@ class SessionWriter:
                 f.create_dataset(F.C_DEPTH, shape=(0, h, w), maxshape=(None, h, w),
                                  dtype=np.uint16, chunks=(1, h, w),
                                  **_filters(cfg.depth_compression, cfg.depth_level))
+                if self.color is not None:
+                    cg.attrs[F.C_COLOR_CODEC] = self.color["codec"]
+                    cg.attrs[F.C_COLOR_INTRINSICS] = F.json_attr(self.color.get("intrinsics"))
+                    cg.attrs[F.C_COLOR_DISTORTION] = F.json_attr(self.color.get("distortion"))
+                    # already compressed images: no HDF5 filter
+                    f.create_dataset(F.C_COLOR, shape=(0,), maxshape=(None,), dtype=np.uint8,
+                                     chunks=(1 << 18,))
+                    f.create_dataset(F.C_COLOR_END, **ts)
+                    f.create_dataset(F.C_COLOR_T, **ts)
+                    f.create_dataset(F.C_COLOR_TDEV, **ts)
             elif camera_kind == "points":
                 cg.attrs["points_frame"] = points_frame
                 f.create_dataset(F.C_POINTS, shape=(0, 3), maxshape=(None, 3),
@@ -179,7 +206,10 @@ class SessionWriter:
         return ds
 
     def append_glove(self, raw: np.ndarray, t_host_ns: Sequence[int], seq: Sequence[int],
-                     force: np.ndarray | None = None) -> None:
+                     force: np.ndarray | None = None,
+                     t_receive_ns: Sequence[int | None] | None = None) -> None:
+        """t_receive_ns: raw receive times (None entries: unknown, stored as -1); stored when the
+        file has ``glove/t_receive_ns`` (-1 for the whole batch when not given)."""
         raw = np.asarray(raw, dtype=np.uint16).reshape(-1, 24, 48)
         if not len(raw):
             return
@@ -187,17 +217,49 @@ class SessionWriter:
         if force is not None:
             self._append(self._d(F.G_FORCE), np.asarray(force, dtype=np.float64).reshape(-1, 24, 48))
         self._append(self._d(F.G_SEQ), np.asarray(seq, dtype=np.int64))
+        if F.G_TRECV in self.f:
+            tr = [-1] * len(raw) if t_receive_ns is None else \
+                [-1 if x is None else int(x) for x in t_receive_ns]
+            self._append(self._d(F.G_TRECV), np.asarray(tr, dtype=np.int64))
         self._append(self._d(F.G_T), np.asarray(t_host_ns, dtype=np.int64))   # commit marker last
         self.counts["glove"] += len(raw)
         self.bytes_written += raw.nbytes + 16 * len(raw)
 
-    def append_depth(self, depth: np.ndarray, t_host_ns, t_device_ns, seq) -> None:
+    def append_depth(self, depth: np.ndarray, t_host_ns, t_device_ns, seq,
+                     color: Sequence | None = None, color_t_host_ns=None,
+                     color_t_device_ns=None) -> None:
+        """color: per frame a (H', W', 3) uint8 BGR image or None (stored when the file records
+        colour; encoded here, on the writer thread); its host/device times default to the
+        frame's."""
         depth = np.asarray(depth, dtype=np.uint16)
         if depth.ndim == 2:
             depth = depth[None]
         if not len(depth):
             return
         self._append(self._d(F.C_DEPTH), depth)
+        if self.color is not None:
+            k = len(depth)
+            imgs = list(color) if color is not None else [None] * k
+            th = np.asarray(t_host_ns, dtype=np.int64).reshape(-1)
+            td = np.asarray(t_device_ns, dtype=np.int64).reshape(-1)
+            cth = th.copy() if color_t_host_ns is None else np.array(
+                [th[i] if x is None else int(x) for i, x in enumerate(color_t_host_ns)], np.int64)
+            ctd = td.copy() if color_t_device_ns is None else np.array(
+                [td[i] if x is None else int(x) for i, x in enumerate(color_t_device_ns)], np.int64)
+            blobs = [b"" if im is None else encode_color(im, self.color["codec"],
+                                                         self.color["quality"]) for im in imgs]
+            for i, im in enumerate(imgs):
+                if im is None:
+                    cth[i] = ctd[i] = -1
+            ends = self._color_total + np.cumsum([len(b) for b in blobs], dtype=np.int64)
+            data = np.frombuffer(b"".join(blobs), dtype=np.uint8)
+            if len(data):
+                self._append(self._d(F.C_COLOR), data)
+            self._color_total = int(ends[-1])
+            self._append(self._d(F.C_COLOR_END), ends)
+            self._append(self._d(F.C_COLOR_T), cth)
+            self._append(self._d(F.C_COLOR_TDEV), ctd)
+            self.bytes_written += len(data)
         self._append_camera_times(t_host_ns, t_device_ns, seq)
         self.bytes_written += depth.nbytes
 
@@ -236,23 +298,21 @@ class SessionWriter:
     # ---- close ---------------------------------------------------------------------------------
     def close(self, final: dict | None = None, devices: dict | None = None,
               final_name: str | Path | None = None, state: int = F.STATE_CLOSED) -> Path:
-        """Finalise: set the state flag, close, write summary attributes (outside SWMR), then
-        rename to ``final_name`` (atomic on one filesystem). Returns the final path."""
+        """Finalise: write the summary into /summary (created before SWMR, so this works with
+        readers holding the file open: the file is never reopened), set the state flag, close,
+        fsync the file, then rename to ``final_name`` (atomic on one filesystem) and fsync the
+        folder. Returns the final path."""
         if self._closed:
             return self.path
+        if final is not None or devices is not None:
+            F.write_summary(self.f, final, devices)
+            self.f.flush()                      # the summary before the state flag
         self.f[F.STATE][0] = state
         self.f.flush()
         self._ds.clear()
         self.f.close()
         self._closed = True
-        import h5py
-
-        if final is not None or devices is not None:
-            with h5py.File(self.path, "r+", libver="latest") as f:
-                if final is not None:
-                    f.attrs[F.A_FINAL] = F.json_attr(final)
-                if devices is not None:
-                    f.attrs[F.A_DEVICES] = F.json_attr(devices)
+        fsync_path(self.path)                   # the data on disk before the name says "done"
         out = self.path
         if final_name is not None and Path(final_name) != self.path:
             out = Path(final_name)
@@ -281,6 +341,20 @@ class SessionWriter:
 
 
 _ABANDONED: list = []
+
+
+def encode_color(img: np.ndarray, codec: str = "jpeg", quality: int = 90) -> bytes:
+    """A (H, W, 3) uint8 BGR image compressed with OpenCV (``jpeg`` or lossless ``png``)."""
+    import cv2
+
+    img = np.ascontiguousarray(img, dtype=np.uint8)
+    if codec == "jpeg":
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    else:
+        ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:
+        raise ValueError(f"cannot encode a colour image of shape {img.shape} as {codec}")
+    return buf.tobytes()
 
 
 def free_bytes(path: str | Path) -> int:

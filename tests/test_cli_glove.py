@@ -52,9 +52,12 @@ def test_glove_dump_readable_file_without_frames_says_so(tmp_path):
     p = tmp_path / "noise.bin"
     p.write_bytes(np.random.default_rng(1).integers(0, 256, 10000, dtype=np.uint8).tobytes())
     proc = run_capture("glove-dump", p)
-    assert proc.returncode == 0
-    assert "no glove frame found" in proc.stdout
-    doc = json.loads(run_capture("glove-dump", p, "--json").stdout)
+    # issue 14: a non-empty input that holds no glove frame is an error (one line, exit != 0)
+    assert proc.returncode != 0 and "Traceback" not in proc.stderr
+    assert "no glove frame found" in proc.stdout + proc.stderr
+    js = run_capture("glove-dump", p, "--json")
+    assert js.returncode != 0
+    doc = json.loads(js.stdout)
     assert doc["frames"] == 0 and doc["byte_order"] is None and doc["bytes_skipped"] == 10000
 
 
@@ -250,3 +253,13 @@ def test_a_lost_glove_is_a_warning_line_and_an_error_line(tmp_path):
     first, last = proc.stderr.strip().splitlines()
     assert first.startswith("capture: WARNING drivers.glove: glove(/dev/") and ": lost: " in first
     assert last.startswith("capture glove-monitor: error:") and "lost" in last
+
+
+def test_glove_monitor_shows_lost_frames_and_stalls_and_checks_its_numbers():
+    proc = run_capture("glove-monitor", "emulated", "--seconds", "1.2", timeout=30)
+    assert proc.returncode == 0, proc.stderr
+    assert " lost 0" in proc.stdout and "stalls 0" in proc.stdout, proc.stdout
+    for bad in (["--stall-timeout", "nan"], ["--stall-timeout", "-1"], ["--top", "0"]):
+        assert_one_line_error(run_capture("glove-monitor", "emulated", "--seconds", "1", *bad))
+    for bad in (["--corrupt-fraction", "2"], ["--corrupt-fraction", "nan"], ["--rate", "inf"]):
+        assert_one_line_error(run_capture("emulate-glove", "--duration", "0.2", *bad))

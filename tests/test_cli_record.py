@@ -219,3 +219,25 @@ def test_demo_runs(tmp_path):
     assert "sound" in r.stdout and "camera" in r.stdout
     with Session(tmp_path / "demo.h5") as s:
         assert s.camera.kind == "points" and len(s.camera) > 20 and len(s.glove) > 40
+
+
+def test_record_out_names_a_directory(tmp_path):
+    d = tmp_path / "folder.h5"
+    d.mkdir()
+    r = run_capture("record", "--glove", "none", "--camera", "synthetic", "--duration", 1,
+                    "--out", d)
+    assert_one_line_error(r)
+    assert "is a directory" in r.stderr and "already exists" not in r.stderr, r.stderr
+    assert list(d.iterdir()) == []
+    r = run_capture("record", "--glove", "none", "--camera", "synthetic", "--duration", 1,
+                    "--out", tmp_path)                     # a folder without .h5
+    assert_one_line_error(r)
+    assert "is a directory" in r.stderr, r.stderr
+
+
+def test_record_out_on_a_filesystem_without_files(tmp_path):
+    r = run_capture("record", "--glove", "none", "--camera", "synthetic", "--duration", 1,
+                    "--out", "/proc/x.h5")
+    assert_one_line_error(r)
+    assert "cannot create files in /proc" in r.stderr, r.stderr
+    assert "no such directory" not in r.stderr, r.stderr

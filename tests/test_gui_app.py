@@ -220,3 +220,22 @@ def test_loaded_calibration_mask_is_drawn(qtbot, window, tmp_path):
     assert tuple(img[live[0], live[1]]) not in (MASKED_RGBA, NO_TAXEL_RGBA)
     assert len(w.tactile.masked_cells.data) == 1             # the red cross on the heatmap
     assert len(w.tactile.hand.masked_scatter.data) == 1      # ... and on the hand
+
+
+def test_recording_panel_shows_losses_per_cause_and_a_failed_stream(window):
+    """What the recorder knows is wrong with a stream is on screen, not only in the file."""
+    from sessions.record_types import RecorderStatus, StreamStatus
+
+    glove = StreamStatus(frames=100, received=103, rate_hz=40.0, dropped=3, state="streaming",
+                         lost={"lost_on_wire": 2, "queue_overflow": 1, "sequence_gap": 0})
+    cam = StreamStatus(frames=0, received=30, state="failed", not_recorded=30,
+                       note="camera: no first frame within 10 s <oak>")
+    st = RecorderStatus(state="recording", path="s.h5.partial", final_path="s.h5",
+                        elapsed_s=2.5, file_bytes=1_000_000,
+                        streams={"glove": glove, "camera": cam}, skew_ms=None,
+                        max_skew_ms=None, events=3, error=None)
+    window.recording._show_status(st)
+    text = window.recording.details.text()
+    assert "2 lost on wire" in text and "1 queue overflow" in text and "sequence gap" not in text
+    assert "[failed]" in text and "30 frames received but not recorded" in text
+    assert "&lt;oak&gt;" in text                       # device text is escaped, never markup

@@ -71,6 +71,36 @@ def test_stereo_settings_apply_to_a_real_depthai_config(real_dai):
     assert (pp.thresholdFilter.minRange, pp.thresholdFilter.maxRange) == (200, 1100)
 
 
+def test_every_filter_parameter_applies_to_a_real_depthai_config(real_dai):
+    cfg = real_dai.StereoDepthConfig()
+    s = da.StreamSettings(speckle_range=30, spatial_alpha=0.25, spatial_delta=8,
+                          spatial_hole_filling_radius=5, spatial_iterations=3,
+                          temporal_alpha=0.75, temporal_persistency="VALID_8_OUT_OF_8",
+                          decimation_factor=2, median="7x7")
+    da.apply_stereo_config(real_dai, cfg, s)
+    pp = cfg.postProcessing
+    assert pp.speckleFilter.speckleRange == 30
+    assert pp.spatialFilter.alpha == pytest.approx(0.25) and pp.spatialFilter.delta == 8
+    assert (pp.spatialFilter.holeFillingRadius, pp.spatialFilter.numIterations) == (5, 3)
+    assert pp.temporalFilter.alpha == pytest.approx(0.75)
+    assert pp.temporalFilter.persistencyMode == \
+        real_dai.StereoDepthConfig.PostProcessing.TemporalFilter.PersistencyMode.VALID_8_OUT_OF_8
+    assert pp.decimationFilter.decimationFactor == 2
+    assert cfg.getMedianFilter() == real_dai.MedianFilter.KERNEL_7x7
+
+
+def test_mid_exposure_stamps_use_the_real_binding_overload(real_dai):
+    """A real ImgFrame takes CameraExposureOffset.MIDDLE (the overload the adapter calls;
+    a fresh frame has no exposure time, so MIDDLE equals the plain stamp here)."""
+    f = real_dai.ImgFrame()
+    f.setTimestamp(timedelta(seconds=10))
+    f.setTimestampDevice(timedelta(seconds=3))
+    mid = da.exposure_middle(real_dai)
+    assert mid is real_dai.CameraExposureOffset.MIDDLE
+    assert da.frame_time_ns(f, "getTimestamp", mid) == (10 * 10**9, True)
+    assert da.frame_time_ns(f, "getTimestampDevice", mid) == (3 * 10**9, True)
+
+
 def test_discovery_with_no_device_returns_an_empty_list(real_dai):
     found = OakCamera.discover()
     if found:

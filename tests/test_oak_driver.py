@@ -15,8 +15,9 @@ from drivers.oak import OakCamera, OakConfig
 from drivers.pointcloud import prepare_points
 
 sys.path.insert(0, str(Path(__file__).parent))
-from helpers.oak_fake import (K_NATIVE, CameraBoardSocket, DepthAlign, FakeHardware, MedianFilter,  # noqa
-                      PresetMode, World, make_fake_dai)
+from helpers.oak_fake import (DIST_COLOR, EXPOSURE_NS, K_COLOR_NATIVE, K_NATIVE,  # noqa: E402
+                              CameraBoardSocket, DepthAlign, FakeHardware, MedianFilter,
+                              PresetMode, World, make_fake_dai)
 
 DEV = "1844301011B546F500"
 
@@ -58,8 +59,8 @@ def test_frames_carry_depth_intrinsics_timestamps_and_sequence(rig):
     f = frames[0]
     assert f.depth.dtype == np.uint16 and f.depth.shape == (400, 640)
     assert f.intrinsics == K_NATIVE.scaled(640, 400) and cam.intrinsics_source == "frame"
-    # fake: exposure 2 ms before emit; the device clock is 1 s behind the host clock
-    assert before - 3_000_000 <= f.t_host_ns <= after
+    # fake: exposure ends 2 ms before emit and lasts 4 ms; the device clock is 1 s behind
+    assert before - 5_000_000 <= f.t_host_ns <= after
     assert f.t_host_ns - f.t_device_ns == pytest.approx(1e9, abs=2e3)
     assert f.color is None
     assert cam.state is DeviceState.STREAMING and cam.counters.frames == 3
@@ -153,17 +154,121 @@ def test_calibration_intrinsics_when_frames_have_no_transformation(rig):
     assert f.intrinsics == K_NATIVE.scaled(640, 400)
 
 
-def test_align_to_color_and_color_stream(rig):
+def test_align_to_color_links_input_align_to_and_colour_stream(rig):
     hw, dai, make = rig
-    cam = make(OakConfig(align_to_color=True, color=True)).start()
+    cam = make(OakConfig(align_to_color=True, color=True, color_width=1280,
+                         color_height=720)).start()
     hw.wait_streaming()
-    st = hw.pipeline.stereo.settings
-    assert st["align"] is CameraBoardSocket.CAM_A and st["output_size"] == (640, 400)
+    p = hw.pipeline
+    st = p.stereo.settings
+    # depthai 3: the colour output is linked to StereoDepth.inputAlignTo (no setDepthAlign)
+    assert p.stereo.inputAlignTo.linked is not None and p.stereo.inputAlignTo.linked.kind == "color"
+    assert "align" not in st and st["output_size"] == (1280, 720)
     hw.emit(2)
-    f0, f1 = cam.read(5.0), cam.read(5.0)
-    assert f1.color is not None and f1.color.shape == (400, 640, 3)
+    cam.read(5.0)
+    f1 = cam.read(5.0)
+    assert f1.depth.shape == (720, 1280)                   # pixel for pixel with the colour
+    assert f1.color is not None and f1.color.shape == (720, 1280, 3)
     assert int(f1.color[0, 0, 0]) == f1.seq % 256          # the colour frame of the same instant
-    assert len(hw.pipeline.queues) == 2
+    assert f1.intrinsics == K_COLOR_NATIVE.scaled(1280, 720)   # depth in the colour view
+    assert len(p.queues) == 2
+
+
+def test_align_without_colour_stream_still_links_but_sends_no_colour(rig):
+    hw, dai, make = rig
+    cam = make(OakConfig(align_to_color=True)).start()
+    hw.wait_streaming()
+    assert hw.pipeline.stereo.inputAlignTo.linked is not None
+    hw.emit(1)
+    f = cam.read(5.0)
+    assert f.color is None and f.color_intrinsics is None
+    assert [k for _, k in hw.pipeline.queues] == ["depth"]
+
+
+def test_colour_frames_carry_their_own_intrinsics_and_distortion(rig):
+    hw, dai, make = rig
+    cam = make(OakConfig(color=True, color_width=1280, color_height=800)).start()
+    hw.wait_streaming()
+    hw.emit(2)
+    f = [cam.read(5.0) for _ in range(2)][-1]
+    assert f.color.shape == (800, 1280, 3)
+    assert f.color_intrinsics == K_COLOR_NATIVE.scaled(1280, 800)
+    # not the depth intrinsics rescaled
+    assert f.color_intrinsics != f.intrinsics.scaled(1280, 800)
+    assert np.allclose(f.color_distortion, DIST_COLOR)
+    assert cam.describe()["color_intrinsics"]["fx"] == pytest.approx(K_COLOR_NATIVE.fx)
+
+
+def test_colour_intrinsics_fall_back_to_the_colour_calibration(rig):
+    hw, dai, make = rig
+    hw.frame_intrinsics = False
+    cam = make(OakConfig(color=True)).start()
+    hw.wait_streaming()
+    hw.emit(2)
+    f = [cam.read(5.0) for _ in range(2)][-1]
+    assert f.color_intrinsics == K_COLOR_NATIVE.scaled(640, 400)
+    assert np.allclose(f.color_distortion, DIST_COLOR)
+
+
+def test_timestamps_are_at_the_middle_of_the_exposure(rig):
+    from drivers.depthai_adapter import td_to_ns
+
+    hw, dai, make = rig
+    cam = make().start()
+    hw.wait_streaming()
+    hw.emit(1)
+    f = cam.read(5.0)
+    end_host, end_dev = hw.last_stamps           # what the plain getTimestamp() returns
+    half = EXPOSURE_NS // 2
+    assert f.t_host_ns == td_to_ns(end_host) - half
+    assert f.t_device_ns == td_to_ns(end_dev) - half
+    assert "MIDDLE" in cam.describe()["timestamps"]
+
+
+def test_every_filter_setting_reaches_the_pipeline(rig):
+    hw, dai, make = rig
+    cfg = OakConfig(speckle_range=30, spatial_alpha=0.25, spatial_delta=8,
+                    spatial_hole_filling_radius=5, spatial_iterations=3, temporal_filter=True,
+                    temporal_alpha=0.6, temporal_persistency="VALID_8_OUT_OF_8",
+                    decimation_factor=2)
+    make(cfg).start()
+    hw.wait_streaming()
+    pp = hw.pipeline.stereo.initialConfig.postProcessing
+    assert pp.speckleFilter.speckleRange == 30
+    assert (pp.spatialFilter.alpha, pp.spatialFilter.delta, pp.spatialFilter.holeFillingRadius,
+            pp.spatialFilter.numIterations) == (0.25, 8, 5, 3)
+    assert pp.temporalFilter.enable and pp.temporalFilter.alpha == 0.6
+    assert pp.temporalFilter.persistencyMode.name == "VALID_8_OUT_OF_8"
+    assert pp.decimationFilter.decimationFactor == 2
+
+
+def test_unset_filter_parameters_keep_the_preset_values(rig):
+    hw, dai, make = rig
+    make().start()
+    hw.wait_streaming()
+    pp = hw.pipeline.stereo.initialConfig.postProcessing
+    assert pp.speckleFilter.speckleRange == 50 and pp.spatialFilter.alpha == 0.5
+    assert pp.decimationFilter.decimationFactor == 1 and hw.ir == {}
+
+
+def test_ir_projector_and_flood_on_a_pro_model(rig):
+    hw, dai, make = rig
+    cam = make(OakConfig(ir_dot_intensity=0.7, ir_flood_intensity=0.2)).start()
+    hw.wait_streaming()
+    assert hw.ir == {"dot": 0.7, "flood": 0.2}
+    assert cam.describe()["ir"]["dot"] == 0.7
+
+
+def test_ir_on_a_model_without_emitters_is_reported_not_fatal():
+    hw = FakeHardware(DEV, product="OAK-D-LITE")
+    dai = make_fake_dai(World(hw))
+    cam = OakCamera(OakConfig(ir_dot_intensity=0.5), dai=dai).start()
+    try:
+        hw.wait_streaming()
+        assert hw.ir == {}
+        assert "no IR driver" in cam.describe()["ir"]["dot"]
+    finally:
+        cam.close()
 
 
 def test_device_loss_without_reconnect_is_lost_and_read_raises(rig):
@@ -255,7 +360,12 @@ def test_describe_has_serial_product_version_intrinsics_extrinsics(rig):
     ({"width": 1000, "height": 500}, "resolution"), ({"fps": 0}, "fps"),
     ({"preset": "TURBO"}, "preset"), ({"median": "9x9"}, "median"),
     ({"confidence_threshold": 300}, "confidence"),
-    ({"min_depth_mm": 900, "max_depth_mm": 800}, "min_depth_mm")])
+    ({"min_depth_mm": 900, "max_depth_mm": 800}, "min_depth_mm"),
+    ({"fps": float("nan")}, "fps"), ({"spatial_alpha": 1.5}, "spatial_alpha"),
+    ({"decimation_factor": 0}, "decimation_factor"), ({"ir_dot_intensity": -0.1}, "ir_dot"),
+    ({"temporal_persistency": "SOMETIMES"}, "temporal_persistency"),
+    ({"subpixel": "yes"}, "subpixel"), ({"speckle_range": 2.5}, "speckle_range"),
+    ({"align_to_color": True, "color_width": 650}, "multiple of 16")])
 def test_config_validation(kw, msg):
     with pytest.raises(ValueError, match=msg):
         OakConfig(**kw)

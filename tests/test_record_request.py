@@ -32,6 +32,10 @@ from sessions.record import (RecordDevices, RecordRequest, Recording, default_ou
     ({"glove": "emulated", "extrinsics": "ext.json"}, "no camera"),
     ({"glove": "emulated", "out": "x.txt"}, "must end in .h5"),
     ({"glove": "emulated", "metadata": ["s01"]}, "metadata"),
+    ({"glove": "emulated", "glove_settings": {"dtr": True}}, "port or URL"),
+    ({"glove": "/dev/ttyUSB0", "glove_settings": {"colour": 1}}, "unknown glove settings"),
+    ({"glove": "emulated", "camera_settings": {"fps": 15.0}}, "no camera"),
+    ({"camera": "synthetic", "camera_settings": {"fps": 15.0}}, "not an OAK"),
 ])
 def test_bad_requests_are_one_line_errors(kw, words):
     with pytest.raises(ValueError) as e:
@@ -165,3 +169,19 @@ def test_info_and_check_reports(tmp_path):
     junk = tmp_path / "junk.h5"
     junk.write_bytes(b"not a session")
     assert not check_session(junk).report.sound
+
+
+def test_link_and_camera_settings_reach_the_devices(tmp_path):
+    """What `capture record --reset-board --glove-stall-timeout 3 --oak-fps 15` asks for is in
+    the configs of the devices the recording opens (and so in the session)."""
+    req = RecordRequest(out=tmp_path / "s.h5", glove="/dev/ttyUSB9", camera="oak:ABC",
+                        glove_settings={"dtr": True, "rts": True, "stall_timeout_s": 3.0},
+                        camera_settings={"fps": 15.0})
+    devs = open_devices(req)
+    try:
+        g = devs.glove.config
+        assert (g.dtr, g.rts, g.stall_timeout_s, g.exclusive) == (True, True, 3.0, True)
+        assert devs.camera.config.fps == 15.0
+    finally:
+        devs.close()
+

@@ -76,7 +76,7 @@ def test_cli_same_directory_gives_ratio_one(tiny):
     (["--real", "/nonexistent/hot", "--sim", "."], "--real"),
     (["--real", ".", "--sim", "/nonexistent/sim"], "--sim"),
     (["--real", "docs", "--sim", "docs"], "no HOT sequences"),
-    (["--real", ".", "--sim", ".", "--cloud-points", "-1"], "cloud_points"),
+    (["--real", ".", "--sim", ".", "--cloud-points", "-1"], "--cloud-points"),
 ])
 def test_cli_bad_input_one_line_error(args, msg):
     r = run_capture("sim-stats", *args, "--quiet", timeout=60)

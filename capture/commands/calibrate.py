@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import argparse
 
+from capture.args import integer, number
+
 NAME = "calibrate"
 HELP = "calibrate: taxel tare, force curves, camera extrinsics, glove-camera time offset"
 DESCRIPTION = """Calibrations, each written as a versioned file (docs/calibration-format.md):
@@ -43,9 +45,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="tare from a recording instead of a glove: a frames file (.npz from "
                         "--save-frames or 'force --save-recording': its rest steps) or a "
                         "session (.h5: its glove frames from --start for --seconds)")
-    t.add_argument("--seconds", type=float, default=3.0, metavar="S",
+    # finite and >= 0 here; 0 is refused by the tare job itself (one line, same as the app)
+    t.add_argument("--seconds", type=number(min=0, unit="s"), default=3.0, metavar="S",
                    help="seconds at rest to record or to read from a session (default 3)")
-    t.add_argument("--start", type=float, default=0.0, metavar="S",
+    t.add_argument("--start", type=number(min=0, unit="s"), default=0.0, metavar="S",
                    help="with --from S.h5: where the rest starts, seconds from the session's "
                         "first glove frame (default 0)")
     t.add_argument("--out", default="calibration.json", metavar="FILE",
@@ -68,8 +71,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="fit recorded load steps instead of prompting (files from --save-recording)")
     f.add_argument("--mode", choices=("block", "taxel"), default="block",
                    help="one curve per block of the table (default) or per taxel")
-    f.add_argument("--seconds", type=float, default=2.0, metavar="S", help="seconds per step (default 2)")
-    f.add_argument("--settle", type=float, default=0.3, metavar="S",
+    f.add_argument("--seconds", type=number(min=0, min_open=True, unit="s"), default=2.0,
+                   metavar="S", help="seconds per step (default 2)")
+    f.add_argument("--settle", type=number(min=0, unit="s"), default=0.3, metavar="S",
                    help="seconds to wait after Enter before recording (default 0.3)")
     f.add_argument("--out", default="calibration.json", metavar="FILE",
                    help="calibration file to write (default calibration.json)")
@@ -94,8 +98,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"board spec (default {DEFAULT_BOARD}; or checkerboard:9x6:0.025)")
     e.add_argument("--method", choices=("auto", "board", "plane"), default="auto",
                    help="auto: board when a colour image is available, else table plane")
-    e.add_argument("--frames", type=int, default=5, help="camera frames to use (default 5)")
-    e.add_argument("--plane-threshold", type=float, default=0.005, metavar="M",
+    e.add_argument("--frames", type=integer(min=1), default=5,
+                   help="camera frames to use (default 5)")
+    e.add_argument("--plane-threshold", type=number(min=0, min_open=True, unit="m"),
+                   default=0.005, metavar="M",
                    help="RANSAC inlier distance for the table plane (default 0.005 m)")
     e.add_argument("--from-file", metavar="FILE",
                    help="an existing extrinsics file to store with --write (no calibration run)")
@@ -105,6 +111,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     e.add_argument("--write", "--session", dest="write", metavar="S.h5",
                    help="also store the extrinsics in this finished session file (replacing any "
                         "stored before); refused for a recording in progress (.partial)")
+    from drivers.oak import add_oak_arguments
+
+    add_oak_arguments(e)     # --method board with an OAK turns its colour stream on itself
 
     s = sub.add_parser("sync", help="glove <-> camera time offset from tap/press events",
                        description="Estimate the glove -> camera time offset (and drift) of a "
@@ -115,9 +124,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     s.add_argument("--extrinsics", metavar="FILE",
                    help="extrinsics file (default: the session's stored extrinsics, else fit the "
                         "table plane of the first camera frame)")
-    s.add_argument("--max-lag", type=float, default=1.0, metavar="S",
-                   help="largest offset searched (default 1 s)")
-    s.add_argument("--contact-mm", type=float, default=5.0,
+    s.add_argument("--max-lag", type=number(min=0, min_open=True, max=3600, unit="s"),
+                   default=1.0, metavar="S", help="largest offset searched (default 1 s)")
+    s.add_argument("--contact-mm", type=number(min=0, min_open=True, unit="mm"), default=5.0,
                    help="hand-to-table distance that counts as contact (default 5 mm)")
 
 
@@ -127,7 +136,8 @@ def _glove_args(p, required: bool = True) -> None:
     p.add_argument("--glove", required=required, metavar="PORT",
                    help=f"glove source: {SOURCES.help('glove', exclude=('none',))}; 'emulated' "
                         f"is the virtual calibration bench here")
-    p.add_argument("--baud", type=int, default=921600)
+    p.add_argument("--baud", type=integer(min=1), default=921600,
+                   help="glove baud rate (default 921600)")
     p.add_argument("--calib", metavar="BASE", help="calibration to start from (default: built-in table)")
 
 
@@ -206,13 +216,18 @@ def _extrinsics(args) -> int:
     import numpy as np
 
     from calib.extrinsics_job import ExtrinsicsJob
+    from drivers.oak import oak_config_overrides, oak_settings_for
     from sessions.calibrate import run_extrinsics
 
     out = args.out if (args.out or args.from_file) else "extrinsics.json"
+    overrides = oak_config_overrides(args)
+    if overrides and not args.camera:
+        raise ValueError(f"OAK settings ({', '.join(sorted(overrides))}) need --camera oak")
     job = ExtrinsicsJob(camera=args.camera, image=args.image, intrinsics=args.intrinsics,
                         points=args.points, from_file=args.from_file, board=args.board,
                         method=args.method, frames=args.frames,
-                        plane_threshold_m=args.plane_threshold, out=out, write=args.write)
+                        plane_threshold_m=args.plane_threshold, out=out, write=args.write,
+                        camera_settings=oak_settings_for(args.camera, overrides))
     ext = run_extrinsics(job)
     if job.from_file:
         print(f"extrinsics by {ext.method} from {job.from_file} (created {ext.created or '-'})")

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from capture.args import integer, number
+
 NAME = "camera-preview"
 HELP = "live view of a depth camera: frame rate, sequence gaps, drops, point-cloud preparation"
 DESCRIPTION = """\
@@ -14,43 +16,37 @@ examples:
   capture camera-preview                         first OAK found
   capture camera-preview --camera oak:18443010C1A2B3C4D5 --seconds 10
   capture camera-preview --resolution 1280x800 --fps 15
+  capture camera-preview --oak-ir-dot 0.6 --oak-confidence 200 --no-oak-spatial
+  capture camera-preview --oak-color --oak-align-to-color --oak-color-resolution 1280x720
+
+Every --oak-* option (--resolution, --fps and --preset are short spellings of three of them)
+comes from the driver's OakConfig; docs/oak-camera.md lists them with their defaults.
 """
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from drivers.oak import add_oak_arguments
     from drivers.sources import SOURCES
 
     p.add_argument("--camera", default="oak", metavar="SPEC",
                    help=f"camera source: {SOURCES.help('camera', exclude=('none',))} "
                         f"(default oak: the first OAK found; see 'capture devices')")
-    p.add_argument("--seconds", type=float, metavar="S", help="stop after S seconds")
-    p.add_argument("--resolution", default="640x400", metavar="WxH",
-                   help="OAK depth resolution (default 640x400)")
-    p.add_argument("--fps", type=float, default=30.0, help="OAK frame rate (default 30)")
-    p.add_argument("--preset", default="DEFAULT",
-                   help="OAK stereo preset: DEFAULT, FAST_DENSITY, HIGH_DETAIL, ... "
-                        "(default DEFAULT)")
-    p.add_argument("--points", type=int, default=1024, metavar="N",
+    p.add_argument("--seconds", type=number(min=0, min_open=True, unit="s"), metavar="S",
+                   help="stop after S seconds")
+    p.add_argument("--points", type=integer(min=0), default=1024, metavar="N",
                    help="points per prepared cloud (default 1024; 0 skips preparation)")
-
-
-def _parse_resolution(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(x) for x in text.lower().split("x"))
-    except ValueError:
-        raise ValueError(f"--resolution must look like 640x400, got {text!r}") from None
-    return w, h
+    add_oak_arguments(p, aliases=("resolution", "fps", "preset"))
 
 
 def _open(args):
     from capture.cli import CommandError
+    from drivers.oak import oak_config_overrides, oak_settings_for
     from sessions.sources import SOURCES
 
     spec = args.camera.strip()
-    settings = {}
+    settings = oak_settings_for(spec, oak_config_overrides(args))
     if SOURCES.kind_for(spec, "camera").name == "oak":
-        w, h = _parse_resolution(args.resolution)
-        settings = dict(width=w, height=h, fps=args.fps, preset=args.preset, reconnect=False)
+        settings["reconnect"] = False
     cam = SOURCES.open(spec, "camera", **settings)
     if cam is None:
         raise CommandError("--camera none: nothing to preview")
@@ -65,10 +61,6 @@ def run(args) -> int:
     from capture.cli import CommandError
     from capture.commands._live import monitor
 
-    if args.seconds is not None and args.seconds <= 0:
-        raise CommandError("--seconds must be > 0")
-    if args.points < 0:
-        raise CommandError("--points must be >= 0")
     cam = _open(args)
     prep = None
     if args.points:

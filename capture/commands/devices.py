@@ -41,7 +41,12 @@ def run(args) -> int:
         print("  none found (use 'emulated' for the virtual glove)")
     for p in found["serial"]:
         ids = f" [{p['vid']}:{p['pid']}]" if p.get("vid") else ""
-        print(f"  {p['device']}  {p['description']}{ids}")
+        sn = f" serial {p['serial_number']}" if p.get("serial_number") else ""
+        if p.get("by_id"):      # the stable name: the same whatever ttyUSBn it enumerates as
+            print(f"  {p['by_id']}")
+            print(f"      = {p['device']}  {p['description']}{ids}{sn}")
+        else:
+            print(f"  {p['device']}  {p['description']}{ids}{sn}")
     print("depth cameras:")
     if not found["cameras"]:
         print("  none found (use replay:PATH for a recorded or HOT sequence)")

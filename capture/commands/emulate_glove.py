@@ -12,7 +12,10 @@ with any glove command ('capture glove-monitor /dev/pts/5'). Stops on Ctrl-C/SIG
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--rate", type=float, default=40.0, metavar="HZ",
+    from capture.args import integer, number
+
+    p.add_argument("--rate", type=number(min=0, min_open=True, max=100_000, unit="Hz"),
+                   default=40.0, metavar="HZ",
                    help="frame rate (default 40; capped by the baud budget)")
     p.add_argument("--byte-order", choices=("little", "big"), default="little")
     p.add_argument("--pattern", default="press", metavar="press|wave|hot:DIR",
@@ -20,12 +23,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "sequence's force arrays (hot:DIR)")
     p.add_argument("--faults", default="", metavar="LIST",
                    help="comma list of noise,bitflip,truncate,text to inject")
-    p.add_argument("--fault-rate", type=float, default=0.05,
+    p.add_argument("--fault-rate", type=number(min=0, max=1), default=0.05,
                    help="probability per frame of an injected fault (default 0.05)")
-    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
-    p.add_argument("--baud", type=int, default=921600,
+    p.add_argument("--corrupt-fraction", type=number(min=0, max=1), default=0.0, metavar="F",
+                   help="fraction of frames sent with one corrupted byte: each is exactly one "
+                        "frame lost on the wire (default 0)")
+    p.add_argument("--duration", type=number(min=0, min_open=True, unit="s"), metavar="S",
+                   help="stop after S seconds")
+    p.add_argument("--baud", type=integer(min=0), default=921600,
                    help="emulated line rate for pacing (0 = unlimited; default 921600)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=integer(min=0), default=0)
 
 
 def run(args) -> int:
@@ -46,7 +53,8 @@ def run(args) -> int:
         faults = parse_faults(args.faults)
         cfg = VirtualGloveConfig(rate_hz=args.rate, byte_order=args.byte_order,
                                  pattern=args.pattern, faults=faults, fault_rate=args.fault_rate,
-                                 duration_s=args.duration, baudrate=args.baud, seed=args.seed)
+                                 duration_s=args.duration, baudrate=args.baud, seed=args.seed,
+                                 corrupt_fraction=args.corrupt_fraction)
         glove = VirtualGlove(cfg)
     except ValueError as e:
         raise CommandError(str(e)) from None
@@ -66,6 +74,7 @@ def run(args) -> int:
         glove.stop()
     st = glove.stats
     print(f"virtual glove: sent {st.frames_sent} frames ({st.bytes_sent} bytes, "
-          f"{st.faulty_frames} corrupted on purpose, {st.bytes_dropped} bytes unread)",
+          f"{st.faulty_frames + st.frames_corrupted} corrupted on purpose, "
+          f"{st.bytes_dropped} bytes unread)",
           file=sys.stderr)
     return 0

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 
+from capture.args import integer, number
 from drivers.errors import first_line
 
 NAME = "eval"
@@ -22,25 +23,25 @@ with MPJPE, PD and CIoU (docs/force-optimisation.md)."""
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", required=True, metavar="DIR",
                    help="HOT-style dataset root or one DepthNNN sequence directory, with GT")
-    p.add_argument("--noise-mm", type=float, default=13.6,
+    p.add_argument("--noise-mm", type=number(min=0, max=1000, unit="mm"), default=13.6,
                    help="mean MPJPE of the perturbed start (default 13.6)")
-    p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    p.add_argument("--seed", type=integer(min=0), default=0, help="noise seed (default 0)")
     p.add_argument("--noise-model", default="pose",
                    help="pose (parameter noise, default) | joints (per-joint voting noise, "
                         "then IK, as the paper's net pipeline)")
-    p.add_argument("--noise-corr", type=float, default=0.0, metavar="RHO",
+    p.add_argument("--noise-corr", type=number(min=0, max=1, max_open=True), default=0.0, metavar="RHO",
                    help="frame-to-frame correlation of the start noise, 0 <= RHO < 1 "
                         "(default 0: independent frames)")
     p.add_argument("--prior", default=None,
                    help="L_o's metric: net (the visual net's error model, default) | paper "
                         "(||theta* - theta||^2 in radians)")
-    p.add_argument("--iterations", type=int, default=None,
+    p.add_argument("--iterations", type=integer(min=0, max=1_000_000), default=None,
                    help="Adam iterations per frame (default: the config's 100)")
-    p.add_argument("--max-sequences", type=int, default=None, metavar="N",
+    p.add_argument("--max-sequences", type=integer(min=1), default=None, metavar="N",
                    help="use only the first N sequences")
-    p.add_argument("--max-frames", type=int, default=None, metavar="N",
+    p.add_argument("--max-frames", type=integer(min=1), default=None, metavar="N",
                    help="use only the first N frames of each sequence")
-    p.add_argument("--threads", type=int, default=None, help="torch threads")
+    p.add_argument("--threads", type=integer(min=1, max=1024), default=None, help="torch threads")
     p.add_argument("--json", action="store_true", help="emit one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -94,17 +95,11 @@ def _check(args) -> None:
         raise CommandError(f"--mode must be one of {', '.join(MODES)}, got {args.mode!r}", 2)
     if getattr(args, "pairs", "keypoints") not in PAIRS:
         raise CommandError(f"--pairs must be one of {', '.join(PAIRS)}, got {args.pairs!r}", 2)
-    if args.noise_mm < 0:
-        raise CommandError("--noise-mm must be >= 0", 2)
     if args.noise_model not in NOISE_MODELS:
         raise CommandError(f"--noise-model must be {' or '.join(NOISE_MODELS)}, got "
                            f"{args.noise_model!r}", 2)
     if args.prior is not None and args.prior not in PRIORS:
         raise CommandError(f"--prior must be {' or '.join(PRIORS)}, got {args.prior!r}", 2)
-    if not 0.0 <= args.noise_corr < 1.0:
-        raise CommandError(f"--noise-corr must be within [0, 1), got {args.noise_corr}", 2)
-    if args.iterations is not None and args.iterations < 0:
-        raise CommandError("--iterations must be >= 0", 2)
     if not Path(args.data).is_dir():
         raise CommandError(f"--data {args.data}: no such directory")
 

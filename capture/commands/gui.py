@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from capture.args import number
+
 NAME = "gui"
 HELP = "desktop app: live tactile and 3-D views, recording, playback, calibration"
 DESCRIPTION = """\
@@ -24,7 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--screenshot", metavar="OUT.png",
                    help="render the window after --after seconds, save it as PNG and exit "
                         "(works without a display: Qt's offscreen platform)")
-    p.add_argument("--after", type=float, default=2.0, metavar="S",
+    p.add_argument("--after", type=number(min=0, max=3600, unit="s"), default=2.0, metavar="S",
                    help="seconds of live data before the screenshot (default 2)")
     p.add_argument("--sessions", metavar="DIR",
                    help="session folder for recording and the browser (default ./recordings)")
@@ -34,24 +36,30 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"connect this glove at start: {SOURCES.help('glove', exclude=('none',))}")
     p.add_argument("--camera", metavar="SPEC",
                    help=f"connect this camera at start: {SOURCES.help('camera')}")
-    p.add_argument("--fps", type=float, default=30.0, metavar="HZ",
-                   help="view refresh rate in Hz, 10-60 (default 30)")
+    p.add_argument("--fps", type=number(min=10, max=60, unit="Hz"), default=30.0, metavar="HZ",
+                   help="view refresh rate in Hz, 10-60 (default 30; the camera's own rate is "
+                        "--oak-fps)")
+    from drivers.oak import add_oak_arguments
+
+    add_oak_arguments(p)     # the initial OAK settings; the devices panel changes them live
 
 
 def run(args) -> int:
     from capture.cli import CommandError
 
-    if args.after < 0:
-        raise CommandError("--after must be >= 0")
-    if not 10.0 <= args.fps <= 60.0:
-        raise CommandError("--fps must be between 10 and 60")
+    from drivers.oak import OakConfig, oak_config_overrides, oak_settings_for
+
     if args.screenshot and not args.screenshot.lower().endswith(".png"):
         raise CommandError("--screenshot must name a .png file")
+    overrides = oak_config_overrides(args)
+    if args.camera:
+        oak_settings_for(args.camera, overrides)
+    OakConfig(**overrides)                     # bad combinations: one line, before Qt starts
     from capture.gui.app import NoDisplayError, run_app
 
     try:
         return run_app(demo=args.demo, screenshot=args.screenshot, after=args.after,
                        sessions_dir=args.sessions, glove=args.glove, camera=args.camera,
-                       refresh_hz=args.fps)
+                       refresh_hz=args.fps, oak_settings=overrides)
     except NoDisplayError as e:
         raise CommandError(str(e)) from None

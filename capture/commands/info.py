@@ -53,6 +53,21 @@ def text_lines(d: dict, events: bool = False) -> list[str]:
         out.append(f"  {name:<8}   {st['frames']} frames{extra}, "
                    f"{'%.2f' % rate if rate else '-'} {'Hz' if name == 'glove' else 'fps'}, "
                    f"{st['dropped']} dropped, {st['seq_gaps']} missing by seq")
+        lost = {k: v for k, v in (st.get("lost") or {}).items() if v}
+        if lost:
+            out.append("             lost: " + ", ".join(f"{k.replace('_', ' ')} {v}"
+                                                      for k, v in lost.items()))
+        if st.get("not_recorded"):
+            out.append(f"             {st['not_recorded']} frames received but not recorded")
+        if st.get("failed"):
+            out.append(f"             FAILED: {st['failed']}")
+        dec = st.get("decoder")
+        if dec:
+            out.append("             decoder: " + ", ".join(f"{k.replace('_', ' ')} {v}"
+                                                         for k, v in dec.items()))
+        if st.get("color"):
+            out.append(f"             colour: {st['color']['frames']} frames "
+                       f"({st['color']['codec']})")
     if "skew_ms" in d:
         out.append(f"  skew       median {d['skew_ms']['median_abs']:.1f} ms, max {d['skew_ms']['max_abs']:.1f} ms"
                    f" (time offset {d['time_offset_ns'] / 1e6:+.3f} ms, drift {d['drift_ppm']:g} ppm)")

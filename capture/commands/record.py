@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from capture.args import integer, number
+
 NAME = "record"
 HELP = "record glove + depth camera into a session file (HDF5)"
 DESCRIPTION = """Record a session: the glove stream and the depth stream with their timestamps,
@@ -15,10 +17,15 @@ examples:
   capture record --glove emulated --camera synthetic --duration 10
   capture record --glove /dev/ttyUSB0 --camera oak --subject s01 --object mug --task lift
   capture record --glove emulated --camera replay:hot/000/bottle05/Sequence001/Depth013
-  capture record --glove /dev/ttyUSB0 --camera oak --calib calibration.json --extrinsics extrinsics.json"""
+  capture record --glove /dev/ttyUSB0 --camera oak --calib calibration.json --extrinsics extrinsics.json
+  capture record --glove /dev/ttyUSB0 --camera oak:18443010C1A2B3C4D5 --oak-color --oak-ir-dot 0.6
+
+The --oak-* options set the OAK camera (docs/oak-camera.md); the settings in use are stored in
+the session with the camera's config."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from drivers.oak import add_oak_arguments
     from drivers.sources import SOURCES
 
     p.add_argument("--glove", default="none", metavar="SPEC",
@@ -27,7 +34,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"camera source: {SOURCES.help('camera')} (default none)")
     p.add_argument("--out", metavar="FILE.h5",
                    help="output file (default ./recordings/<UTC timestamp>.h5)")
-    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--duration", type=number(min=0, min_open=True, unit="s"), metavar="S",
+                   help="stop after S seconds")
     p.add_argument("--subject", default="", help="subject id")
     p.add_argument("--object", default="", help="object name")
     p.add_argument("--task", default="", help="task description")
@@ -38,15 +46,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--extrinsics", metavar="FILE",
                    help="camera extrinsics file (capture calibrate extrinsics) to snapshot into the "
                         "session: camera -> world transform for world-frame points")
-    p.add_argument("--baud", type=int, default=921600, help="glove baud rate (default 921600)")
-    p.add_argument("--glove-rate", type=float, default=40.0, metavar="HZ",
-                   help="frame rate of the emulated glove (default 40)")
-    p.add_argument("--replay-rate", type=float, metavar="FPS",
-                   help="rate of a replay camera (default: its own timing / 30 fps)")
+    p.add_argument("--baud", type=integer(min=1), default=921600,
+                   help="glove baud rate (default 921600)")
+    p.add_argument("--glove-rate", type=number(min=0, min_open=True, max=1000, unit="Hz"),
+                   default=40.0, metavar="HZ", help="frame rate of the emulated glove (default 40)")
+    p.add_argument("--replay-rate", type=number(min=0, min_open=True, max=1000, unit="fps"),
+                   metavar="FPS", help="rate of a replay camera (default: its own timing / 30 fps)")
     p.add_argument("--loop", action="store_true", help="loop a replay camera")
-    p.add_argument("--disk-reserve", type=float, metavar="MB",
+    p.add_argument("--reset-board", action="store_true",
+                   help="assert DTR/RTS when opening the glove's port (resets boards with an "
+                        "auto-reset circuit; default: lines held low, no reset)")
+    p.add_argument("--glove-stall-timeout", type=number(min=0, unit="s"), metavar="S",
+                   help="no glove frame for S seconds is a stall: an event, then a reconnect "
+                        "when it persists (default 2; 0 = off)")
+    p.add_argument("--shared-port", action="store_true",
+                   help="do not lock the glove's port (another program may then take frames "
+                        "from the recording)")
+    p.add_argument("--disk-reserve", type=number(min=0, unit="MB"), metavar="MB",
                    help="stop cleanly when less than MB are free (default: 4 MB + 2 s of data)")
     p.add_argument("--quiet", action="store_true", help="no live status line")
+    add_oak_arguments(p)
 
 
 def request_from_args(args):
@@ -66,14 +85,36 @@ def request_from_args(args):
         duration_s=args.duration,
         disk_reserve_bytes=None if args.disk_reserve is None else int(args.disk_reserve * 1e6),
         glove_baud=args.baud, glove_rate_hz=args.glove_rate, replay_rate_hz=args.replay_rate,
-        replay_loop=args.loop)
+        replay_loop=args.loop, glove_settings=glove_settings_from_args(args),
+        camera_settings=camera_settings_from_args(args))
+
+
+def glove_settings_from_args(args) -> dict:
+    """The glove link settings the options set ({} when none)."""
+    out = {}
+    if args.reset_board:
+        out.update(dtr=True, rts=True)
+    if args.glove_stall_timeout is not None:
+        out["stall_timeout_s"] = args.glove_stall_timeout
+    if args.shared_port:
+        out["exclusive"] = False
+    return out
+
+
+def camera_settings_from_args(args) -> dict:
+    """The OakConfig fields the --oak-* options set ({} when none; the request refuses them
+    for a camera that is not an OAK)."""
+    from drivers.oak import oak_config_overrides
+
+    return oak_config_overrides(args)
 
 
 def run(args) -> int:
     return record_and_report(request_from_args(args), quiet=args.quiet)
 
 
-def record_and_report(req, quiet: bool = False, prog: str = "capture record") -> int:
+def record_and_report(req, quiet: bool = False, prog: str = "capture record",
+                      devices=None) -> int:
     """Record ``req`` (a sessions.record.RecordRequest) with a live status line on stdout;
     Ctrl-C / SIGTERM stop cleanly. Prints the saved file's summary; a failed recording is a
     CommandError (one line), a failed write leaves the process at once with status 1."""
@@ -115,7 +156,8 @@ def record_and_report(req, quiet: bool = False, prog: str = "capture record") ->
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        res = record_session(req, on_start=on_start, on_status=on_status, stop_event=stop)
+        res = record_session(req, devices, on_start=on_start, on_status=on_status,
+                             stop_event=stop)
     finally:
         for s, h in old.items():
             signal.signal(s, h)

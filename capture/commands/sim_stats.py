@@ -29,7 +29,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--first-frames", type=integer(min=0), default=0, metavar="N",
                    help="only frames 1..N of each sequence (default: all; the real sample is "
                         "the first 16 frames of a sequence)")
-    p.add_argument("--cloud-points", type=integer(min=1), default=4000, metavar="N",
+    p.add_argument("--cloud-points", type=integer(min=0), default=4000, metavar="N",
                    help="depth points per frame for the cloud distance (default 4000; 0 = skip)")
     p.add_argument("--json", action="store_true", help="emit one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

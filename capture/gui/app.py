@@ -73,9 +73,11 @@ def make_app(argv: list[str] | None = None):
 
 def run_app(demo: bool = False, screenshot: str | None = None, after: float = 2.0,
             sessions_dir: str | None = None, glove: str | None = None,
-            camera: str | None = None, refresh_hz: float = 30.0, size=(1480, 900)) -> int:
+            camera: str | None = None, refresh_hz: float = 30.0, size=(1480, 900),
+            oak_settings: dict | None = None) -> int:
     """Run the app. Returns the exit code. With ``screenshot`` the window is saved after
-    ``after`` seconds (PNG) and the app quits."""
+    ``after`` seconds (PNG) and the app quits. ``oak_settings``: OakConfig fields an OAK
+    camera is opened with (``capture gui --oak-*``)."""
     if needs_offscreen(bool(screenshot)):
         os.environ["QT_QPA_PLATFORM"] = "offscreen"
     os.environ.setdefault("DEPTHAI_ENABLE_ANALYTICS_COLLECTION", "0")
@@ -84,7 +86,7 @@ def run_app(demo: bool = False, screenshot: str | None = None, after: float = 2.
 
     from .main_window import MainWindow
 
-    win = MainWindow(sessions_dir=sessions_dir, refresh_hz=refresh_hz)
+    win = MainWindow(sessions_dir=sessions_dir, refresh_hz=refresh_hz, oak_settings=oak_settings)
     win.resize(*size)
     win.show()
     if demo:

@@ -17,6 +17,7 @@ import pyqtgraph as pg
 from PySide6 import QtCore, QtWidgets
 
 from calib.extrinsics_job import DEFAULT_BOARD, ExtrinsicsJob
+from drivers.oak import is_oak_spec
 from calib.tare_job import TareJob
 from drivers.errors import CalibrationError, first_line
 from drivers.glove_convert import GloveCalibration, default_calibration
@@ -361,8 +362,11 @@ class CalibrationTab(QtWidgets.QWidget):
                                                  "opens it itself.")
             return None
         try:
+            # an OAK opened here gets the devices panel's OAK settings, as when it streams
+            settings = dict(self.window.hub.camera_settings) if is_oak_spec(text) else {}
             return ExtrinsicsJob.for_input(
-                text, intrinsics=self.ext_intrinsics.text().strip() or None,
+                text, camera_settings=settings,
+                intrinsics=self.ext_intrinsics.text().strip() or None,
                 board=self.ext_board.text().strip() or DEFAULT_BOARD,
                 method=self.ext_method.currentText(), out=self.ext_out.text().strip() or None,
                 write=self.ext_write.text().strip() or None)

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from PySide6 import QtCore, QtWidgets
 
+from drivers.oak import (RESOLUTIONS, SIZE_SETTINGS, OakConfig, flag_name, is_oak_spec,
+                         oak_settings_fields)
 from drivers.sources import EMULATED
 from sessions.sources import SOURCES, open_glove
 
@@ -22,9 +24,109 @@ STATE_COLORS = {
 }
 
 
-def open_camera_spec(spec: str):
-    """A camera device for a CLI camera spec (None for 'none'), not yet started."""
-    return SOURCES.open(spec, "camera")
+COLOR_SIZES = ((640, 400), (640, 480), (1280, 720), (1280, 800), (1920, 1080))
+
+
+def open_camera_spec(spec: str, oak_settings: dict | None = None):
+    """A camera device for a CLI camera spec (None for 'none'), not yet started; an OAK gets
+    ``oak_settings`` (OakConfig fields)."""
+    settings = dict(oak_settings or {}) if is_oak_spec(spec) else {}
+    return SOURCES.open(spec, "camera", **settings)
+
+
+class OakSettingsForm(QtWidgets.QWidget):
+    """One control per OakConfig setting, generated from the dataclass' field metadata (the
+    same metadata the ``--oak-*`` flags come from): a check box for a switch, a list for a
+    choice or a size, a spin box for a number ("preset" = keep the stereo preset's value).
+
+    ``values()`` returns the settings that differ from OakConfig's defaults; ``set_values``
+    shows a settings dict."""
+
+    def __init__(self, values: dict | None = None, parent=None) -> None:
+        super().__init__(parent)
+        self.widgets: dict[str, QtWidgets.QWidget] = {}
+        self.defaults = OakConfig()
+        form = QtWidgets.QFormLayout(self)
+        form.setFieldGrowthPolicy(QtWidgets.QFormLayout.FieldGrowthPolicy.AllNonFixedFieldsGrow)
+        for flag, wf, hf, help_text in SIZE_SETTINGS:
+            box = QtWidgets.QComboBox()
+            for w, h in (RESOLUTIONS if wf == "width" else COLOR_SIZES):
+                box.addItem(f"{w}x{h}", f"{w}x{h}")   # Qt keeps strings as they are
+            box.setToolTip(help_text)
+            self.widgets[f"{wf}:{hf}"] = box
+            form.addRow(flag.replace("-", " "), box)
+        for f in oak_settings_fields():
+            md = f.metadata
+            if md["kind"] == "bool":
+                w = QtWidgets.QCheckBox()
+            elif md["kind"] == "choice":
+                w = QtWidgets.QComboBox()
+                if f.default is None:
+                    w.addItem("preset", None)
+                for c in md["choices"]:
+                    w.addItem(c, c)
+            else:
+                whole = md["kind"] == "int"
+                w = QtWidgets.QSpinBox() if whole else QtWidgets.QDoubleSpinBox()
+                step = 1 if whole else 0.05
+                lo = md["min"] if md["min"] is not None else (-(2 ** 31) if whole else -1e9)
+                hi = md["max"] if md["max"] is not None else (2 ** 31 - 1 if whole else 1e9)
+                if not whole:
+                    w.setDecimals(2)
+                    w.setSingleStep(step)
+                    if md["min_open"]:
+                        lo += step
+                if f.default is None:        # one step below the range stands for "unset"
+                    lo -= step
+                    w.setSpecialValueText("preset" if "preset" in md["unset"] else "off (unset)")
+                w.setRange(lo, hi)
+                if md["unit"]:
+                    w.setSuffix(f" {md['unit']}")
+            w.setToolTip(f"{md['help']} (--oak-{flag_name(f)})")
+            self.widgets[f.name] = w
+            form.addRow(f.name.replace("_", " "), w)
+        self.set_values(values or {})
+
+    def set_values(self, values: dict) -> None:
+        cfg = {**self.defaults.to_dict(), **values}
+        for key, w in self.widgets.items():
+            if ":" in key:
+                wf, hf = key.split(":")
+                size = f"{int(cfg[wf])}x{int(cfg[hf])}"
+                i = w.findData(size)
+                if i < 0:
+                    w.addItem(size, size)
+                    i = w.count() - 1
+                w.setCurrentIndex(i)
+                continue
+            v = cfg[key]
+            if isinstance(w, QtWidgets.QCheckBox):
+                w.setChecked(bool(v))
+            elif isinstance(w, QtWidgets.QComboBox):
+                w.setCurrentIndex(max(0, w.findData(v)))
+            else:
+                w.setValue(w.minimum() if v is None else v)
+
+    def values(self) -> dict:
+        out: dict = {}
+        fields_by_name = {f.name: f for f in oak_settings_fields()}
+        for key, w in self.widgets.items():
+            if ":" in key:
+                wf, hf = key.split(":")
+                out[wf], out[hf] = (int(v) for v in str(w.currentData()).split("x"))
+                continue
+            f = fields_by_name[key]
+            if isinstance(w, QtWidgets.QCheckBox):
+                v = w.isChecked()
+            elif isinstance(w, QtWidgets.QComboBox):
+                v = w.currentData()
+            else:
+                v = None if (f.default is None and w.value() == w.minimum()) else w.value()
+                if v is not None and f.metadata["kind"] == "int":
+                    v = int(v)
+            out[key] = v
+        d = self.defaults
+        return {k: v for k, v in out.items() if v != getattr(d, k)}
 
 
 class DeviceHub(QtCore.QObject):
@@ -36,13 +138,15 @@ class DeviceHub(QtCore.QObject):
     changed = QtCore.Signal()
     error = QtCore.Signal(str, str)
 
-    def __init__(self, parent=None) -> None:
+    def __init__(self, parent=None, camera_settings: dict | None = None) -> None:
         super().__init__(parent)
         self.glove = None
         self.camera = None
         self.glove_spec: str | None = None
         self.camera_spec: str | None = None
         self.pending: dict[str, bool] = {"glove": False, "camera": False}
+        # OakConfig fields an OAK camera is opened with (the panel's "OAK settings")
+        self.camera_settings: dict = dict(camera_settings or {})
         self.locked = False   # True while recording: the recorder reads these devices
         self.tasks = []
 
@@ -97,8 +201,10 @@ class DeviceHub(QtCore.QObject):
         self.pending["camera"] = True
         self.changed.emit()
 
+        settings = dict(self.camera_settings)
+
         def work(task):
-            cam = open_camera_spec(spec)
+            cam = open_camera_spec(spec, settings)
             try:
                 cam.start()
             except BaseException:
@@ -204,6 +310,10 @@ class DevicesPanel(QtWidgets.QWidget):
         self.camera_browse.setMenu(menu)
         self.camera_button = QtWidgets.QPushButton("Connect")
         self.camera_button.clicked.connect(self._toggle_camera)
+        self.camera_settings_button = QtWidgets.QToolButton(text="\u2699")
+        self.camera_settings_button.setToolTip("OAK camera settings (resolution, fps, filters, "
+                                               "IR, colour); used when an OAK is connected")
+        self.camera_settings_button.clicked.connect(self.edit_camera_settings)
         self.camera_lamp = StateLamp()
         self.camera_stats = QtWidgets.QLabel("")
         self.camera_stats.setStyleSheet("color: #9aa0aa")
@@ -226,9 +336,10 @@ class DevicesPanel(QtWidgets.QWidget):
         c.addWidget(self.camera_box, 0, 0)
         c.addWidget(self.camera_refresh, 0, 1)
         c.addWidget(self.camera_browse, 0, 2)
-        c.addWidget(self.camera_button, 0, 3)
-        c.addWidget(self.camera_lamp, 1, 0, 1, 4)
-        c.addWidget(self.camera_stats, 2, 0, 1, 4)
+        c.addWidget(self.camera_settings_button, 0, 3)
+        c.addWidget(self.camera_button, 0, 4)
+        c.addWidget(self.camera_lamp, 1, 0, 1, 5)
+        c.addWidget(self.camera_stats, 2, 0, 1, 5)
         c.setColumnStretch(0, 1)
         form.addWidget(glove_group, 0, 0)
         form.addWidget(camera_group, 1, 0)
@@ -321,6 +432,47 @@ class DevicesPanel(QtWidgets.QWidget):
         path = QtWidgets.QFileDialog.getExistingDirectory(self, "Replay a HOT sequence (DepthNNN folder)")
         if path:
             self.set_camera_spec(f"replay:{path}")
+
+    # ---- OAK settings -----------------------------------------------------------------------------
+    def settings_dialog(self) -> tuple[QtWidgets.QDialog, OakSettingsForm]:
+        """The OAK settings dialog (not shown): a form over the hub's current settings."""
+        dlg = QtWidgets.QDialog(self)
+        dlg.setWindowTitle("OAK camera settings")
+        form = OakSettingsForm(self.hub.camera_settings)
+        scroll = QtWidgets.QScrollArea()
+        scroll.setWidget(form)
+        scroll.setWidgetResizable(True)
+        buttons = QtWidgets.QDialogButtonBox(
+            QtWidgets.QDialogButtonBox.StandardButton.Ok
+            | QtWidgets.QDialogButtonBox.StandardButton.Cancel
+            | QtWidgets.QDialogButtonBox.StandardButton.RestoreDefaults)
+        buttons.accepted.connect(dlg.accept)
+        buttons.rejected.connect(dlg.reject)
+        buttons.button(QtWidgets.QDialogButtonBox.StandardButton.RestoreDefaults).clicked.connect(
+            lambda: form.set_values({}))
+        lay = QtWidgets.QVBoxLayout(dlg)
+        lay.addWidget(QtWidgets.QLabel("Applied when an OAK camera is connected (reconnect to "
+                                       "change a running one)."))
+        lay.addWidget(scroll)
+        lay.addWidget(buttons)
+        dlg.resize(420, 560)
+        return dlg, form
+
+    def apply_camera_settings(self, values: dict) -> bool:
+        """Take ``values`` as the OAK settings when they make a valid OakConfig; False (and an
+        error message) when they do not."""
+        try:
+            OakConfig(**values)
+        except (TypeError, ValueError) as e:
+            self.hub.error.emit("Camera", f"OAK settings refused: {e}")
+            return False
+        self.hub.camera_settings = dict(values)
+        return True
+
+    def edit_camera_settings(self) -> None:
+        dlg, form = self.settings_dialog()
+        if dlg.exec() == QtWidgets.QDialog.DialogCode.Accepted:
+            self.apply_camera_settings(form.values())
 
     # ---- buttons --------------------------------------------------------------------------------
     def _toggle_glove(self) -> None:

@@ -25,13 +25,13 @@ DEFAULT_REFRESH_HZ = 30.0
 
 class MainWindow(QtWidgets.QMainWindow):
     def __init__(self, sessions_dir: str | Path | None = None, refresh_hz: float = DEFAULT_REFRESH_HZ,
-                 use_gl: bool | None = None) -> None:
+                 use_gl: bool | None = None, oak_settings: dict | None = None) -> None:
         super().__init__()
         self.setWindowTitle("ViTaM capture")
         self.resize(1480, 900)
         self.messages: list[QtWidgets.QMessageBox] = []   # every message box shown (tests read it)
         self.calibration: GloveCalibration = default_calibration()
-        self.hub = DeviceHub(self)
+        self.hub = DeviceHub(self, camera_settings=oak_settings)   # OakConfig fields
         self.hub.error.connect(self.show_error)
         self.live_source = LiveSource(self.hub)
         self.source: FrameSource = self.live_source

@@ -11,6 +11,7 @@ in the background).
 from __future__ import annotations
 
 import datetime as _dt
+import html
 import re
 from pathlib import Path
 
@@ -245,9 +246,19 @@ class RecordingPanel(QtWidgets.QGroupBox):
         for name, ss in st.streams.items():
             unit = "Hz" if name == "glove" else "fps"
             drop_color = "#ef4444" if ss.dropped else "#9ca3af"
+            causes = ", ".join(f"{n} {c.replace('_', ' ')}" for c, n in ss.lost.items() if n)
+            bad = ss.state in ("failed", "lost", "stalled") or ss.note or ss.not_recorded
             rows.append(f"{name}: {ss.rate_hz:.1f} {unit}, {ss.frames} frames, "
-                        f"<span style='color:{drop_color}'>{ss.dropped} dropped</span>"
-                        + ("" if ss.state in ("streaming", "-") else f" [{ss.state}]"))
+                        f"<span style='color:{drop_color}'>{ss.dropped} dropped"
+                        + (f" ({causes})" if causes else "") + "</span>"
+                        + ("" if ss.state in ("streaming", "-") else
+                           f" <span style='color:{'#ef4444' if bad else '#9ca3af'}'>"
+                           f"[{ss.state}]</span>"))
+            if ss.not_recorded:
+                rows.append(f"<span style='color:#ef4444'>{name}: {ss.not_recorded} frames "
+                            f"received but not recorded</span>")
+            if ss.note:
+                rows.append(f"<span style='color:#ef4444'>{name}: {html.escape(str(ss.note))}</span>")
         if st.skew_ms is not None:
             rows.append(f"skew {st.skew_ms:+.1f} ms (max {st.max_skew_ms or 0:.1f} ms)")
         if st.error:
@@ -269,7 +280,8 @@ class RecordingPanel(QtWidgets.QGroupBox):
         parts = [f"<span style='color:#ef4444'>&#9679; REC</span> {m:02d}:{s:02d}",
                  f"{st.file_bytes / 1e6:.1f} MB"]
         for name, ss in st.streams.items():
-            parts.append(f"{name} {ss.rate_hz:.0f}/s drop {ss.dropped}")
+            flag = "" if ss.state in ("streaming", "-") else f" [{ss.state}]"
+            parts.append(f"{name} {ss.rate_hz:.0f}/s drop {ss.dropped}{flag}")
         if st.skew_ms is not None:
             parts.append(f"skew {st.skew_ms:+.0f} ms")
         return " | ".join(parts)
@@ -280,3 +292,4 @@ class RecordingPanel(QtWidgets.QGroupBox):
         self.timer.stop()
         if rec is not None:
             rec.stop(wait=True, timeout=30.0)
+

@@ -19,6 +19,8 @@ from datetime import timedelta
 
 import numpy as np
 
+from drivers import oak as _oak
+from drivers.camera import Intrinsics
 from drivers.synthetic_depth import Plane, Sphere, default_intrinsics, render_depth_mm
 
 # (object path in depthai, keyword arguments our code passes by name)
@@ -66,10 +68,34 @@ FAKE_API = [
     ("CalibrationHandler.getCameraExtrinsics", ()),
     ("CalibrationHandler.getBaselineDistance", ()),
     ("Clock.now", ()),
+    # issue 14: the configurable OAK
+    ("CameraExposureOffset.MIDDLE", ()),
+    ("Device.setIrLaserDotProjectorIntensity", ()), ("Device.setIrFloodLightIntensity", ()),
+    ("Device.getIrDrivers", ()),
+    ("node.StereoDepth.inputAlignTo", ()), ("Node.Output.link", ()),
+    ("ImgTransformation.getDistortionCoefficients", ()),
+    ("MedianFilter.KERNEL_5x5", ()), ("MedianFilter.KERNEL_7x7", ()),
+    ("StereoDepthConfig.PostProcessing.SpeckleFilter.speckleRange", ()),
+    ("StereoDepthConfig.PostProcessing.SpatialFilter.alpha", ()),
+    ("StereoDepthConfig.PostProcessing.SpatialFilter.delta", ()),
+    ("StereoDepthConfig.PostProcessing.SpatialFilter.holeFillingRadius", ()),
+    ("StereoDepthConfig.PostProcessing.SpatialFilter.numIterations", ()),
+    ("StereoDepthConfig.PostProcessing.TemporalFilter.alpha", ()),
+    ("StereoDepthConfig.PostProcessing.TemporalFilter.persistencyMode", ()),
+    ("StereoDepthConfig.PostProcessing.DecimationFilter.decimationFactor", ()),
+    ("StereoDepthConfig.postProcessing", ()),
 ]
+# every name OakConfig offers for an enum must exist in depthai too
+FAKE_API += [(f"node.StereoDepth.PresetMode.{n}", ()) for n in _oak.PRESETS]
+FAKE_API += [(f"StereoDepthConfig.PostProcessing.TemporalFilter.PersistencyMode.{n}", ())
+             for n in _oak.PERSISTENCY]
 
 NATIVE = (1280, 800)
 K_NATIVE = default_intrinsics(*NATIVE)
+# The colour camera (CAM_A) has its own optics: other focal length and centre, and distortion.
+K_COLOR_NATIVE = Intrinsics(1280, 800, 1010.0, 1008.0, 652.0, 395.0)
+DIST_COLOR = [0.012, -0.021, 0.0004, -0.0003, 0.002] + [0.0] * 9
+EXPOSURE_NS = 4_000_000      # the fake's exposure time; getTimestamp() is its end
 SCENE = [Plane((0.0, 0.0, 1.0), 0.9), Sphere((0.0, 0.0, 0.5), 0.05)]
 
 
@@ -131,12 +157,35 @@ class QueueException(RuntimeError):
     pass
 
 
+class CameraExposureOffset(enum.Enum):
+    START = 0
+    MIDDLE = 1
+    END = 2
+
+
+class PersistencyMode(enum.Enum):
+    PERSISTENCY_OFF = 0
+    VALID_8_OUT_OF_8 = 1
+    VALID_2_IN_LAST_3 = 2
+    VALID_2_IN_LAST_4 = 3
+    VALID_2_OUT_OF_8 = 4
+    VALID_1_IN_LAST_2 = 5
+    VALID_1_IN_LAST_5 = 6
+    VALID_1_IN_LAST_8 = 7
+    PERSISTENCY_INDEFINITELY = 8
+
+
 class FakeHardware:
     """One physical OAK as the test sees it."""
 
     def __init__(self, device_id: str = "1844301011B546F500", name: str = "1.2.3",
-                 product: str = "OAK-D-PRO", frame_intrinsics: bool = True) -> None:
+                 product: str = "OAK-D-PRO", frame_intrinsics: bool = True,
+                 color_image=None) -> None:
         self.id, self.name, self.product = device_id, name, product
+        # color_image(width, height, seq) -> (h, w, 3) uint8: what the colour camera sees
+        self.color_image = color_image
+        self.ir: dict = {}                         # emitter -> intensity set by the host
+        self.last_stamps: tuple | None = None      # (host, device) end-of-exposure timedeltas
         self.connected = True
         self.frame_intrinsics = frame_intrinsics   # False: frames carry no valid transformation
         self.pipeline: "Pipeline | None" = None
@@ -198,6 +247,7 @@ def make_fake_dai(world: World) -> types.ModuleType:
     dai.CameraBoardSocket = CameraBoardSocket
     dai.MedianFilter = MedianFilter
     dai.UsbSpeed = UsbSpeed
+    dai.CameraExposureOffset = CameraExposureOffset
 
     class DeviceInfo:
         def __init__(self, device_id: str = "", hw: FakeHardware | None = None) -> None:
@@ -213,13 +263,13 @@ def make_fake_dai(world: World) -> types.ModuleType:
 
     class CalibrationHandler:
         def getCameraIntrinsics(self, socket, resizeWidth=-1, resizeHeight=-1):
-            K = K_NATIVE
+            K = K_COLOR_NATIVE if socket == CameraBoardSocket.CAM_A else K_NATIVE
             if resizeWidth > 0:
                 K = K.scaled(resizeWidth, resizeHeight)
             return K.matrix.tolist()
 
         def getDistortionCoefficients(self, socket):
-            return [0.0] * 14
+            return list(DIST_COLOR) if socket == CameraBoardSocket.CAM_A else [0.0] * 14
 
         def getCameraExtrinsics(self, src, dst):
             T = np.eye(4)
@@ -271,12 +321,31 @@ def make_fake_dai(world: World) -> types.ModuleType:
         def setMaxReconnectionAttempts(self, n, callback=None):
             self.max_reconnects = n
 
+        def getIrDrivers(self):
+            return [("LM3644", 2, 0x63)] if "PRO" in self.hw.product.upper() else []
+
+        def setIrLaserDotProjectorIntensity(self, intensity, mask=-1):
+            if not self.getIrDrivers():
+                return False
+            self.hw.ir["dot"] = float(intensity)
+            return True
+
+        def setIrFloodLightIntensity(self, intensity, mask=-1):
+            if not self.getIrDrivers():
+                return False
+            self.hw.ir["flood"] = float(intensity)
+            return True
+
         def close(self):
             self.closed = True
 
     class ImgTransformation:
-        def __init__(self, K, size, valid=True):
+        def __init__(self, K, size, valid=True, dist=None):
             self._K, self._size, self._valid = K, size, valid
+            self._dist = list(dist) if dist is not None else [0.0] * 14
+
+        def getDistortionCoefficients(self):
+            return list(self._dist)
 
         def isValid(self):
             return self._valid
@@ -303,11 +372,19 @@ def make_fake_dai(world: World) -> types.ModuleType:
         def getSequenceNum(self):
             return self._seq
 
-        def getTimestamp(self):
-            return self._ts
+        @staticmethod
+        def _at(ts, offset):
+            # depthai: the plain stamp is the end of the exposure; START / MIDDLE go back
+            if offset is None or offset == CameraExposureOffset.END:
+                return ts
+            back = EXPOSURE_NS if offset == CameraExposureOffset.START else EXPOSURE_NS // 2
+            return ts - timedelta(microseconds=back // 1000)
 
-        def getTimestampDevice(self):
-            return self._tsd
+        def getTimestamp(self, offset=None):
+            return self._at(self._ts, offset)
+
+        def getTimestampDevice(self, offset=None):
+            return self._at(self._tsd, offset)
 
         def getTransformation(self):
             return self._tr
@@ -365,9 +442,19 @@ def make_fake_dai(world: World) -> types.ModuleType:
 
     MessageQueue.QueueException = QueueException
 
+    class Input:
+        def __init__(self, node, name):
+            self.node, self.name = node, name
+            self.linked = None
+
     class Output:
         def __init__(self, pipeline, kind, size=None):
             self.pipeline, self.kind, self.size = pipeline, kind, size
+
+        def link(self, to) -> None:
+            assert isinstance(to, Input), "link() takes a node input"
+            to.linked = self
+            self.pipeline.log.append(("link", self.kind, to.name))
 
         def createOutputQueue(self, maxSize: int = 16, blocking: bool = False):
             q = MessageQueue(maxSize, blocking)
@@ -399,13 +486,21 @@ def make_fake_dai(world: World) -> types.ModuleType:
         class AlgorithmControl:
             DepthAlign = DepthAlign
 
+        class PostProcessing:
+            class TemporalFilter:
+                PersistencyMode = PersistencyMode
+
         def __init__(self):
             self.confidence = 55
             self.median = MedianFilter.MEDIAN_OFF
             self.postProcessing = types.SimpleNamespace(
-                speckleFilter=_Filt(enable=False), spatialFilter=_Filt(enable=False),
-                temporalFilter=_Filt(enable=False),
-                thresholdFilter=_Filt(minRange=0, maxRange=65535))
+                speckleFilter=_Filt(enable=False, speckleRange=50),
+                spatialFilter=_Filt(enable=False, alpha=0.5, delta=3, holeFillingRadius=2,
+                                    numIterations=1),
+                temporalFilter=_Filt(enable=False, alpha=0.4,
+                                     persistencyMode=PersistencyMode.VALID_2_IN_LAST_4),
+                thresholdFilter=_Filt(minRange=0, maxRange=65535),
+                decimationFilter=_Filt(decimationFactor=1))
 
         def setConfidenceThreshold(self, v):
             self.confidence = v
@@ -423,6 +518,7 @@ def make_fake_dai(world: World) -> types.ModuleType:
             pipeline.stereo = self
             self.initialConfig = StereoDepthConfig()
             self.depth = Output(pipeline, "depth")
+            self.inputAlignTo = Input(self, "inputAlignTo")
             self.settings: dict = {}
 
         def build(self, left, right, presetMode=PresetMode.DEFAULT):
@@ -498,23 +594,29 @@ def make_fake_dai(world: World) -> types.ModuleType:
         def make_frame(self, seq: int) -> dict:
             st = self.stereo.settings
             w, h = st.get("output_size") or st["size"]
-            K = K_NATIVE.scaled(w, h)
+            aligned = self.stereo.inputAlignTo.linked is not None
+            K = (K_COLOR_NATIVE if aligned else K_NATIVE).scaled(w, h)
             thr = self.stereo.initialConfig.postProcessing.thresholdFilter
             d = render_depth_mm(K, SCENE)
             d[(d < thr.minRange) | (d > thr.maxRange)] = 0
             now = time.monotonic_ns()
             ts = timedelta(microseconds=(now - 2_000_000) // 1000)       # exposure 2 ms ago
             tsd = timedelta(microseconds=(now - 2_000_000 - 10**9) // 1000)
-            tr = ImgTransformation(K.matrix, (w, h), valid=self.device.hw.frame_intrinsics)
+            hw = self.device.hw
+            hw.last_stamps = (ts, tsd)
+            tr = ImgTransformation(K.matrix, (w, h), valid=hw.frame_intrinsics)
             out = {"depth": ImgFrame(d, seq, ts, tsd, tr)}
             if self.color_size is not None:
                 cw, ch = self.color_size
-                img = np.full((ch, cw, 3), seq % 256, dtype=np.uint8)
-                out["color"] = ImgFrame(img, seq, ts, tsd, ImgTransformation(K.matrix, (cw, ch)))
+                img = (hw.color_image(cw, ch, seq) if hw.color_image is not None
+                       else np.full((ch, cw, 3), seq % 256, dtype=np.uint8))
+                ctr = ImgTransformation(K_COLOR_NATIVE.scaled(cw, ch).matrix, (cw, ch),
+                                        valid=hw.frame_intrinsics, dist=DIST_COLOR)
+                out["color"] = ImgFrame(img, seq, ts, tsd, ctr)
             return out
 
     dai.Pipeline = Pipeline
-    dai.Node = types.SimpleNamespace(Output=Output)
+    dai.Node = types.SimpleNamespace(Output=Output, Input=Input)
     dai.CalibrationHandler = CalibrationHandler
     dai.ImgTransformation = ImgTransformation
     return dai

@@ -4,6 +4,40 @@ from __future__ import annotations
 import numpy as np
 
 
+def tap_profile(t_on: np.ndarray, dur: np.ndarray):
+    """(contact(t), height(t)) of fingertip taps starting at ``t_on`` lasting ``dur`` (s): contact
+    is True during a tap; the fingertip height (m) above the table falls at 0.15 m/s to 0
+    before each tap and rises after it, at most 0.06 m."""
+    def contact(t):
+        return np.any((t[:, None] >= t_on) & (t[:, None] <= t_on + dur), axis=1)
+
+    def height(t):
+        h = np.full(len(t), 0.06)
+        for s, d in zip(t_on, dur):
+            h = np.minimum(h, np.where(t < s, 0.15 * (s - t), 0.15 * (t - s - d)).clip(0, 0.06))
+            h[(t >= s) & (t <= s + d)] = 0.0
+        return h
+
+    return contact, height
+
+
+def camera_pose() -> tuple[np.ndarray, np.ndarray]:
+    """(R, cam_pos): world -> camera rotation and camera position (m) of the tap scenes: 0.6 m
+    above the table, looking down, tilted 25 deg about x."""
+    a = np.radians(25)
+    R = np.array([[1, 0, 0], [0, -np.cos(a), -np.sin(a)], [0, np.sin(a), -np.cos(a)]])
+    return R, np.array([0.0, -0.25, 0.6])
+
+
+def scene_cloud(rng, table: np.ndarray, height: float, finger_points: int, R, cam_pos) -> np.ndarray:
+    """One camera-frame cloud (float32, m): the table points plus a fingertip patch ``height``
+    above it, with 0.7 mm noise."""
+    finger = np.c_[rng.uniform(-0.01, 0.01, (finger_points, 2)),
+                   height + rng.uniform(0, 0.02, finger_points)]
+    pts = np.concatenate([table, finger]) + rng.normal(0, 0.0007, (len(table) + finger_points, 3))
+    return ((pts - cam_pos) @ R).astype(np.float32)
+
+
 def write_tap_session(path, offset_s, T=12.0, taps=4, seed=0, end_margin=2.5, jitter=0.3,
                       tap_s=(0.2, 0.5), table_points=4000, finger_points=300,
                       zero_unconnected=True):
@@ -23,16 +57,7 @@ def write_tap_session(path, offset_s, T=12.0, taps=4, seed=0, end_margin=2.5, ji
     t_on = np.linspace(1.5, T - end_margin, taps) + rng.uniform(-jitter, jitter, taps)
     dur = rng.uniform(*tap_s, taps)
 
-    def contact(t):
-        return np.any((t[:, None] >= t_on) & (t[:, None] <= t_on + dur), axis=1)
-
-    def height(t):
-        h = np.full(len(t), 0.06)
-        for s, d in zip(t_on, dur):
-            h = np.minimum(h, np.where(t < s, 0.15 * (s - t), 0.15 * (t - s - d)).clip(0, 0.06))
-            h[(t >= s) & (t <= s + d)] = 0.0
-        return h
-
+    contact, height = tap_profile(t_on, dur)
     t0 = 10_000_000_000
     tg = np.arange(0, T, 0.025)
     F = np.zeros((len(tg), 24, 48))
@@ -43,18 +68,9 @@ def write_tap_session(path, offset_s, T=12.0, taps=4, seed=0, end_margin=2.5, ji
     if zero_unconnected:
         raw[:, ~lay.connected] = 0
     tc = np.arange(0, T, 1 / 30)
-    # world -> camera: camera 0.6 m above the table, looking down, tilted 25 deg about x
-    a = np.radians(25)
-    R = np.array([[1, 0, 0], [0, -np.cos(a), -np.sin(a)], [0, np.sin(a), -np.cos(a)]])
-    cam_pos = np.array([0.0, -0.25, 0.6])
+    R, cam_pos = camera_pose()
     table = np.c_[rng.uniform(-0.4, 0.4, (table_points, 2)), np.zeros(table_points)]
-    n = table_points + finger_points
-    clouds = []
-    for h in height(tc):
-        finger = np.c_[rng.uniform(-0.01, 0.01, (finger_points, 2)),
-                       h + rng.uniform(0, 0.02, finger_points)]
-        pts = np.concatenate([table, finger]) + rng.normal(0, 0.0007, (n, 3))
-        clouds.append(((pts - cam_pos) @ R).astype(np.float32))
+    clouds = [scene_cloud(rng, table, h, finger_points, R, cam_pos) for h in height(tc)]
     w = SessionWriter(path, camera_kind="points", points_frame="camera",
                       config=WriterConfig(swmr=False))
     w.append_glove(raw, t0 + np.rint((tg - offset_s) * 1e9).astype(np.int64), np.arange(len(tg)))
