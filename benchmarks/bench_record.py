@@ -228,18 +228,6 @@ def soak_schedule(seconds: float, unplug_every_s: float) -> list[tuple[float, st
     return sorted(ev, key=lambda e: e[0])
 
 
-def _fake_usb(vg, serial_number="SOAK0001"):
-    """The USB port list (hardware layer): the virtual glove as a CP2102 adapter, under
-    whatever /dev/pts/N it has now."""
-    from types import SimpleNamespace
-
-    def comports():
-        if vg.path is None:
-            return []
-        return [SimpleNamespace(device=vg.path, vid=0x10C4, pid=0xEA60,
-                                serial_number=serial_number, description="CP2102 (virtual)",
-                                manufacturer="Silicon Labs", location="1-1", hwid="USB")]
-    return comports
 
 
 def run_soak(seconds: float, unplug_every_s: float = 60.0, out_dir: str | None = None,
@@ -268,7 +256,7 @@ def run_soak(seconds: float, unplug_every_s: float = 60.0, out_dir: str | None =
                                          seed=1))
     vg.open()
     glove = GloveDevice(vg.path, reconnect=True, reconnect_interval_s=0.2, stall_timeout_s=1.0,
-                        serial_class=vg.serial_class(), port_lister=_fake_usb(vg))
+                        serial_class=vg.serial_class(), port_lister=vg.usb_ports("SOAK0001"))
     hw = FakeHardware("18443010SOAK000000")
     dai = make_fake_dai(World(hw))
     camera = OakCamera(OakConfig(fps=camera_fps) if _has_field(OakConfig, "fps") else None,

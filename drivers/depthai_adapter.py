@@ -258,6 +258,18 @@ class StreamSettings:
 
 MEDIAN = {"off": "MEDIAN_OFF", "3x3": "KERNEL_3x3", "5x5": "KERNEL_5x5", "7x7": "KERNEL_7x7"}
 
+_OPTIONAL_FILTER_PARAMS = (
+    # (StreamSettings field, postProcessing filter, its field, type)
+    ("speckle_range", "speckleFilter", "speckleRange", int),
+    ("spatial_alpha", "spatialFilter", "alpha", float),
+    ("spatial_delta", "spatialFilter", "delta", int),
+    ("spatial_hole_filling_radius", "spatialFilter", "holeFillingRadius", int),
+    ("spatial_iterations", "spatialFilter", "numIterations", int),
+    ("temporal_alpha", "temporalFilter", "alpha", float),
+    ("decimation_factor", "decimationFilter", "decimationFactor", int),
+)
+"""Filter parameters that are set only when given (None keeps the preset's value)."""
+
 
 def apply_stereo_config(dai, cfg, s: StreamSettings) -> None:
     """Confidence, median and post-filters onto a ``dai.StereoDepthConfig`` (in place; the
@@ -271,24 +283,14 @@ def apply_stereo_config(dai, cfg, s: StreamSettings) -> None:
     pp.temporalFilter.enable = bool(s.temporal)
     pp.thresholdFilter.minRange = int(s.min_depth_mm)
     pp.thresholdFilter.maxRange = int(s.max_depth_mm)
-    if s.speckle_range is not None:
-        pp.speckleFilter.speckleRange = int(s.speckle_range)
-    if s.spatial_alpha is not None:
-        pp.spatialFilter.alpha = float(s.spatial_alpha)
-    if s.spatial_delta is not None:
-        pp.spatialFilter.delta = int(s.spatial_delta)
-    if s.spatial_hole_filling_radius is not None:
-        pp.spatialFilter.holeFillingRadius = int(s.spatial_hole_filling_radius)
-    if s.spatial_iterations is not None:
-        pp.spatialFilter.numIterations = int(s.spatial_iterations)
-    if s.temporal_alpha is not None:
-        pp.temporalFilter.alpha = float(s.temporal_alpha)
+    for setting, filt, attr, cast in _OPTIONAL_FILTER_PARAMS:
+        value = getattr(s, setting)
+        if value is not None:         # None: keep the stereo preset's own value
+            setattr(getattr(pp, filt), attr, cast(value))
     if s.temporal_persistency is not None:
         pp.temporalFilter.persistencyMode = getattr(
             dai.StereoDepthConfig.PostProcessing.TemporalFilter.PersistencyMode,
             s.temporal_persistency)
-    if s.decimation_factor is not None:
-        pp.decimationFilter.decimationFactor = int(s.decimation_factor)
 
 
 def exposure_middle(dai):

@@ -328,6 +328,20 @@ class VirtualGlove:
     def rts(self) -> bool:
         return self._rts
 
+    def usb_ports(self, serial_number: str = "VG000123", description: str = "CP2102 (virtual)"):
+        """A port lister (``serial.tools.list_ports.comports`` stand-in) that shows this glove
+        as a USB-serial adapter (CP2102, VID:PID 10C4:EA60) under whatever pty it has now, so
+        the driver's re-find-by-USB-identity path can be exercised without hardware."""
+        from types import SimpleNamespace
+
+        def comports():
+            if self.path is None:
+                return []
+            return [SimpleNamespace(device=self.path, vid=0x10C4, pid=0xEA60,
+                                    serial_number=serial_number, description=description,
+                                    manufacturer="Silicon Labs", location="1-1", hwid="USB")]
+        return comports
+
     def serial_class(self):
         """A pyserial ``Serial`` class whose modem-line updates reach this glove (the ioctl a
         pty cannot carry is the only part replaced)."""

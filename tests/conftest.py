@@ -52,3 +52,16 @@ def window(qtbot, tmp_path):
     w.show()
     yield w
     w.close()
+
+
+@pytest.fixture(scope="session")
+def tiny_box_sim(tmp_path_factory):
+    """Two 2-frame simulated box grasps (80 x 56 depth, 500 occupancy samples, seed 3) in the
+    HOT layout with train/val/test lists: the network tests' data (read-only)."""
+    from recon.sim.generate import SimConfig, generate
+
+    out = tmp_path_factory.mktemp("tiny_box_sim")
+    generate(out, SimConfig(categories=("box",), sequences=2, frames=2, seed=3, width=80,
+                            height=56, occupancy_points=500, protocol="full"), workers=1)
+    return out
+

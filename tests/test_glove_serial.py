@@ -165,15 +165,6 @@ def test_a_persistent_stall_reconnects():
 
 
 # ---- 4. re-find the adapter; only I/O errors are a loss ---------------------------------------
-def _fake_usb(vg, serial_number="VG000123"):
-    """The port list of the hardware layer: the virtual glove as a CP2102 adapter."""
-    def comports():
-        if vg.path is None:
-            return []
-        return [SimpleNamespace(device=vg.path, vid=0x10C4, pid=0xEA60,
-                                serial_number=serial_number, description="CP2102",
-                                manufacturer="Silicon Labs", location="1-1", hwid="USB")]
-    return comports
 
 
 def test_the_adapter_is_found_again_under_a_new_name():
@@ -181,7 +172,7 @@ def test_the_adapter_is_found_again_under_a_new_name():
     vg.start()
     first = vg.path
     dev = GloveDevice(first, reconnect=True, reconnect_interval_s=0.05,
-                      port_lister=_fake_usb(vg)).start()
+                      port_lister=vg.usb_ports("VG000123", "CP2102")).start()
     try:
         assert dev.read(timeout=5.0) is not None
         assert dev.identity == {"vid": 0x10C4, "pid": 0xEA60, "serial_number": "VG000123"}

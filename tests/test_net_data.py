@@ -11,12 +11,8 @@ from recon.net.data import HotPairs, collate, split_names, split_sequences
 
 
 @pytest.fixture(scope="module")
-def sim(tmp_path_factory):
-    from recon.sim.generate import SimConfig, generate
-    out = tmp_path_factory.mktemp("netsim")
-    generate(out, SimConfig(categories=("box",), sequences=2, frames=2, seed=3, width=80,
-                            height=56, occupancy_points=500, protocol="full"), workers=1)
-    return out
+def sim(tiny_box_sim):
+    return tiny_box_sim
 
 
 def test_splits_come_from_the_lst_files(sim):

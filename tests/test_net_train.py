@@ -11,12 +11,8 @@ from recon.net.train import TrainConfig, train
 
 
 @pytest.fixture(scope="module")
-def sim(tmp_path_factory):
-    from recon.sim.generate import SimConfig, generate
-    out = tmp_path_factory.mktemp("trainsim")
-    generate(out, SimConfig(categories=("box",), sequences=2, frames=2, seed=3, width=80,
-                            height=56, occupancy_points=500, protocol="full"), workers=1)
-    return out
+def sim(tiny_box_sim):
+    return tiny_box_sim
 
 
 def _net():
