@@ -489,9 +489,18 @@ def run_soak(seconds: float, unplug_every_s: float = 60.0, out_dir: str | None =
                                                                    "out of order")
     need(first == 0, f"glove frames before the first in the file: {first}")
     # every frame the glove sent is in the file or counted lost, under its cause, once
-    need(len(other_missing) == recorded_g,
-         f"glove: {len(other_missing)} frames missing (outside unplugs) but {recorded_g} "
-         f"counted lost {lost_g}")
+    disc_g = lost_g.get("disconnected", 0)
+    need(len(other_missing) == recorded_g - disc_g,
+         f"glove: {len(other_missing)} frames missing (outside unplugs) but "
+         f"{recorded_g - disc_g} counted lost outside them {lost_g}")
+    # the hole an unplug leaves (never sent, in flight at the unplug, sent before the port was
+    # re-opened) is counted as "disconnected": estimated from the frame clock, so within a frame
+    # per unplug and the period's fit
+    hole_g = st.frames_unplugged + len(at_unplug) + len(at_reopen)
+    glove["disconnected_hole"] = hole_g
+    need(abs(disc_g - hole_g) <= injected["glove_unplugs"] + 0.03 * hole_g,
+         f"glove: {hole_g} frames missing over {injected['glove_unplugs']} unplugs, "
+         f"{disc_g} counted lost while disconnected")
     need(lost_g.get("lost_on_wire", 0) == st.frames_corrupted,
          f"glove: {st.frames_corrupted} corrupted frames injected, "
          f"{lost_g.get('lost_on_wire', 0)} counted lost on the wire")
@@ -525,11 +534,20 @@ def run_soak(seconds: float, unplug_every_s: float = 60.0, out_dir: str | None =
          f"camera: {injected['camera_skipped']} sequence numbers skipped, counted {lost_c}")
     # emitted = in the file + counted lost (beyond the skipped numbers, which were never
     # emitted) + frames the hardware layer discarded with its queues when it went away
-    need(len(emitted) == cam_in_file + (sum(lost_c.values()) - injected["camera_skipped"])
+    disc_c = lost_c.get("disconnected", 0)
+    need(len(emitted) == cam_in_file + (sum(lost_c.values()) - disc_c - injected["camera_skipped"])
          + cam_at_unplug,
          f"camera: emitted {len(emitted)} != in file {cam_in_file} + counted "
-         f"{sum(lost_c.values())} - skipped {injected['camera_skipped']} + in the queue at an "
-         f"unplug {cam_at_unplug}")
+         f"{sum(lost_c.values()) - disc_c} - skipped {injected['camera_skipped']} + in the "
+         f"queue at an unplug {cam_at_unplug}")
+    # the reconnect's hole (the frames in the queue at the unplug, then none until the new
+    # pipeline runs) is counted as "disconnected", from the time between frames and the fps
+    off_c = sum(kw["off_s"] for _, what, kw in schedule if what == "camera_reconnect")
+    need(cam_at_unplug + camera_fps * off_c * 0.9 <= disc_c
+         <= cam_at_unplug + camera_fps * (off_c + 3.0 * injected["camera_reconnects"]),
+         f"camera: {disc_c} frames counted lost over {injected['camera_reconnects']} "
+         f"reconnects ({off_c:g} s unplugged at {camera_fps:g} fps, {cam_at_unplug} in the "
+         "queue)")
     need(cam_at_unplug <= injected["camera_reconnects"],
          f"camera: {cam_at_unplug} frames lost in the queue at "
          f"{injected['camera_reconnects']} unplugs (more than one each)")

@@ -67,9 +67,20 @@ class Counters:
     dropped: int = 0       # frames lost because the consumer fell behind (queue overflow)
     read_errors: int = 0
     reconnects: int = 0
+    frames_disconnected: int = 0   # frames missed while the device was away (estimated)
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def frames_missed(t_last_ns: int, t_next_ns: int, period_ns: float | None) -> int:
+    """Frames a fixed-rate source sent, or would have sent, strictly between two frames stamped
+    ``t_last_ns`` and ``t_next_ns`` (host ns), given its frame period: round(dt / P) - 1, never
+    negative; 0 when the period is unknown. An estimate, for sources whose frames carry no
+    counter that survives a reconnect (the glove's frames carry none at all)."""
+    if not period_ns or period_ns <= 0 or t_next_ns <= t_last_ns:
+        return 0
+    return max(0, int(round((t_next_ns - t_last_ns) / period_ns)) - 1)
 
 
 class StreamDevice(abc.ABC, Generic[F]):

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .device import (Counters, DeviceError, DeviceLost, DeviceNotFound, DeviceState, StreamDevice,
-                     make_config)
+                     frames_missed, make_config)
 from .errors import PortBusy, first_line
 from .glove_codec import GloveDecoder
 from .glove_spec import DEFAULT_BAUD, FRAME_BYTES
@@ -329,6 +329,10 @@ class GloveDevice(StreamDevice[GloveFrame]):
         self.clock = FrameClock()
         self._seq = 0
         self._last_t_ns = 0
+        # An unplug's gap, until the new link has shown when its first frame was sent: [last
+        # stamp before the loss, next frame index, the old link's period, frames seen since,
+        # earliest send time of the first new frame they imply]
+        self._gap_from: list | None = None
         self._prev_end: int | None = None     # stream offset one past the last accepted frame
         self._last_frame_t = time.monotonic()
         self._stall_since: float | None = None
@@ -510,6 +514,8 @@ class GloveDevice(StreamDevice[GloveFrame]):
                 self._stall_since = now
                 self.counters.stalls += 1
                 self.state = DeviceState.STALLED
+                if self._gap_from is not None:   # what came before the stall tells it
+                    self._settle_disconnect_gap()
                 self.clock.reset()
                 self._account_trailing()
                 self.log_event("stall", f"glove on {self.device_path}: no frame for "
@@ -550,6 +556,43 @@ class GloveDevice(StreamDevice[GloveFrame]):
             self._last_t_ns = t
             self._publish(GloveFrame(raw, t, self._seq, t_ns))
             self._seq += 1
+        if self._gap_from is not None:
+            self._track_disconnect_gap(ks, t_ns)
+
+    GAP_FRAMES = 32
+    """Frames of the new link after an unplug that the first frame's send time is taken over."""
+
+    def _track_disconnect_gap(self, ks: list, r_ns: int) -> None:
+        """Each new frame k received at r implies that the first frame after the reconnect,
+        k0, left the glove no later than r - P (k - k0); the minimum over the first frames is
+        free of the read delay and of a backlog burst read at once."""
+        g = self._gap_from
+        p = g[2] or self.clock.period_ns
+        if not p:
+            return
+        for k in ks:
+            t0 = r_ns - p * (k - g[1])
+            g[4] = t0 if g[4] is None else min(g[4], t0)
+            g[3] += 1
+        if g[3] >= self.GAP_FRAMES:
+            self._settle_disconnect_gap()
+
+    def _settle_disconnect_gap(self) -> None:
+        """Count the frames missed between the last frame before a loss and the first one after
+        the reconnect: the last stamp from the frame clock, the first from the new link's first
+        frames (``_track_disconnect_gap``), over the old link's period. The glove's frames carry no counter, so this is an estimate
+        (exact while the period's error over the gap stays under half a frame); logged as a
+        note, the recorder reports the loss."""
+        t_last, _, p, _, t_next = self._gap_from
+        self._gap_from = None
+        p = p or self.clock.period_ns        # the old link's fit rests on more frames
+        if not p or t_next is None:
+            return
+        n = frames_missed(t_last, int(t_next), p)
+        if n:
+            self.counters.frames_disconnected += n
+            self.log_event("note", f"glove: ~{n} frames missed while disconnected "
+                                   f"({(t_next - t_last) / 1e9:.2f} s at {1e9 / p:.1f} Hz)")
 
     def _count_skipped(self, skipped: int) -> None:
         """Bytes skipped between two frames (or after the last one): a resync, and the frames
@@ -578,6 +621,8 @@ class GloveDevice(StreamDevice[GloveFrame]):
         self.stop()
         if self.state is not DeviceState.CLOSED and self._thread is None:
             self._account_trailing()     # not a frame cut by the close itself (still buffered)
+            if self._gap_from is not None:   # closed before the new link's fit settled
+                self._settle_disconnect_gap()
         super().close()
 
     def _handle_loss(self, exc: BaseException) -> bool:
@@ -592,6 +637,11 @@ class GloveDevice(StreamDevice[GloveFrame]):
         # skipped at the unplug are not frames lost on the wire: the reconnect gap covers them.)
         self._publish_batch(self.decoder.flush(), time.monotonic_ns())
         self._prev_end = None
+        if self._gap_from is not None:      # lost again before the last gap could settle
+            self._settle_disconnect_gap()
+        if self._seq and not isinstance(exc, DeviceLost):
+            # an I/O error (unplug), not a stall: a silent firmware sent nothing to miss
+            self._gap_from = [self._last_t_ns, self.clock.k + 1, self.clock.period_ns, 0, None]
         ser = self._reconnect(self._connect, self.config.reconnect_interval_s, f"glove on {self.port}")
         if ser is None:
             return False

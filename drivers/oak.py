@@ -32,7 +32,8 @@ from typing import Any
 import numpy as np
 
 from .camera import DepthFrame, Intrinsics
-from .device import Counters, DeviceError, DeviceLost, DeviceNotFound, StreamDevice, make_config
+from .device import (Counters, DeviceError, DeviceLost, DeviceNotFound, StreamDevice, frames_missed,
+                     make_config)
 from .errors import first_line
 
 # Stereo presets of depthai 3.x (dai.node.StereoDepth.PresetMode), checked without importing it
@@ -409,6 +410,8 @@ class OakCamera(StreamDevice[DepthFrame]):
         self._seq_base = 0
         self._last_out_seq = -1
         self._last_frame_t = 0.0
+        self._last_t_host_ns: int | None = None
+        self._gap_from_ns: int | None = None   # last stamp before a loss, until the next frame
         self._intr_cache: tuple[tuple, Intrinsics] | None = None
         self._color_intr_cache: tuple[tuple, Intrinsics] | None = None
         self.last_color_intrinsics: Intrinsics | None = None
@@ -481,6 +484,7 @@ class OakCamera(StreamDevice[DepthFrame]):
                 if raw is None:
                     if time.monotonic() - self._last_frame_t > cfg.stall_timeout_s:
                         self.counters.stalls += 1
+                        self._last_t_host_ns = None   # a silent camera: no frame to miss
                         raise DeviceLost(f"no depth frame for {cfg.stall_timeout_s:.1f} s")
                     continue
             except DeviceError as e:
@@ -508,6 +512,15 @@ class OakCamera(StreamDevice[DepthFrame]):
         if last is None or raw.seq <= last:
             # first frame of a connection: continue our numbering after the last output
             self._seq_base = self._last_out_seq + 1 - raw.seq
+            if self._gap_from_ns is not None:
+                # The hardware restarts its numbers with each pipeline, so what the reconnect
+                # cost is estimated from the time between the frames and the frame period.
+                n = frames_missed(self._gap_from_ns, int(raw.t_host_ns), 1e9 / float(self.config.fps))
+                self._gap_from_ns = None
+                if n:
+                    self.counters.frames_disconnected += n
+                    self.log_event("note", f"oak: ~{n} frames missed while disconnected")
+        self._last_t_host_ns = int(raw.t_host_ns)
         self._last_dev_seq = raw.seq
         seq = raw.seq + self._seq_base
         self._last_out_seq = seq
@@ -550,6 +563,8 @@ class OakCamera(StreamDevice[DepthFrame]):
             self._fail(DeviceLost(msg))
             return False
         self.log_event("lost", msg)
+        if self._last_t_host_ns is not None and self._gap_from_ns is None:
+            self._gap_from_ns = self._last_t_host_ns
         stream = self._reconnect(self._connect, self.config.reconnect_interval_s,
                                  f"OAK {self._bound_id}")
         if stream is None:

@@ -15,6 +15,10 @@ Every lost frame is counted once, under one cause (``LOSS_CAUSES``):
   (frames the device itself lost). A queue overflow also shows as a jump (the dropped frames had
   numbers): the jump consumes those drops instead of being counted again;
 - ``writer_backlog``: the recorder's queue to the writer was full;
+- ``disconnected``: frames missed while a device was unplugged, from the last frame before the
+  loss to the first after the reconnect (``counters.frames_disconnected``: the driver's estimate
+  from the time between them and the frame period; neither the glove's frames nor the camera's
+  restarted numbering can say it exactly). A stall (the device sent nothing) is not a loss;
 - ``unrecordable``: the frame cannot go into the file (the camera missed the first-frame
   timeout, so the file has no camera datasets; a frame of another kind or size). Not a loss of
   the device: counted apart (``not_recorded``), never in ``dropped``.
@@ -39,7 +43,7 @@ from .record_types import StreamStatus
 EmitEvent = Callable[..., None]   # emit(kind, detail, t_ns=None)
 
 POLL_INTERVAL_S = 0.5      # device counters and events are looked at twice a second
-LOSS_CAUSES = ("queue_overflow", "sequence_gap", "lost_on_wire", "writer_backlog")
+LOSS_CAUSES = ("queue_overflow", "sequence_gap", "lost_on_wire", "writer_backlog", "disconnected")
 DECODER_COUNTERS = ("bytes_read", "bytes_skipped", "checksum_errors", "resyncs", "frames_lost")
 READ_TIMEOUT_S = 0.2       # a pump notices stop() within this
 
@@ -150,6 +154,7 @@ class Pump:
         self._last_crc = getattr(dev.counters, "checksum_errors", 0)
         self._has_wire = isinstance(getattr(dev.counters, "frames_lost", None), (int, np.integer))
         self._last_wire = getattr(dev.counters, "frames_lost", 0) if self._has_wire else 0
+        self._last_disc = int(getattr(dev.counters, "frames_disconnected", 0))
         self._dec_last = {k: int(getattr(dev.counters, k)) for k in DECODER_COUNTERS
                           if isinstance(getattr(dev.counters, k, None), (int, np.integer))}
         st.decoder = dict.fromkeys(self._dec_last, 0)
@@ -277,6 +282,13 @@ class Pump:
                                   f"discarded (checksum)")
                 st.lose("lost_on_wire", crc - self._last_crc)
             self._last_crc = crc
+        disc = int(getattr(dev.counters, "frames_disconnected", 0))
+        if disc > self._last_disc:
+            st.lose("disconnected", disc - self._last_disc)
+            st.gaps += 1
+            self.emit("gap", f"{st.name}: ~{disc - self._last_disc} frames missed while "
+                             f"disconnected (estimated from the frame period)")
+        self._last_disc = disc
 
     def _poll_device(self) -> None:
         """The recorder's own overflow, the driver's drop and loss counters, and the device's

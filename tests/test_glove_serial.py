@@ -445,3 +445,46 @@ def test_a_reconnect_never_takes_over_another_adapter_at_the_old_name():
         vg.stop()
         if ours is not None:
             ours.stop()
+
+
+def test_frames_missed_while_unplugged_are_counted_from_the_frame_clock():
+    """The glove's frames carry no counter: what an unplug cost is estimated from the frame
+    clock (last stamp before, first fitted stamp after, over the old link's period) and must
+    match the frame indices the virtual glove stamped into its frames."""
+    vg = VirtualGlove(rate_hz=100.0, baudrate=0)
+    vg.start()
+    dev = GloveDevice(vg.path, reconnect=True, reconnect_interval_s=0.05,
+                      port_lister=vg.usb_ports("VG000777", "CP2102")).start()
+    got = []
+    try:
+        while len(got) < 60:
+            got.append(int(read_stamp(dev.read(timeout=5.0).raw)))
+        vg.unplug()
+        assert _wait(lambda: dev.state is DeviceState.RECONNECTING, 5.0)
+        time.sleep(0.4)
+        vg.replug(new_path=True)
+        assert _wait(lambda: dev.counters.frames_disconnected > 0, 10.0)
+        got.extend(int(read_stamp(f.raw)) for f in dev.read_available())
+    finally:
+        dev.close()
+        vg.stop()
+    jumps = [b - a - 1 for a, b in zip(got, got[1:]) if b - a != 1]
+    assert len(jumps) == 1 and jumps[0] > 30           # ~0.45 s at 100 Hz went missing, once
+    # exact but for the period's fit over 60 frames (a few %) and the read jitter
+    assert abs(dev.counters.frames_disconnected - jumps[0]) <= max(1, 0.05 * jumps[0])
+    assert any("missed while disconnected" in d for _, k, d in dev.events)
+
+
+def test_a_stall_is_not_counted_as_frames_missed():
+    with VirtualGlove(rate_hz=100.0, baudrate=0) as vg:
+        dev = GloveDevice(vg.path, stall_timeout_s=0.2, stall_reconnect_s=0.3, reconnect=True,
+                          reconnect_interval_s=0.05).start()
+        try:
+            assert dev.read(timeout=5.0) is not None
+            vg.stall(1.5)
+            assert _wait(lambda: dev.counters.reconnects >= 1, 8.0)
+            assert dev.read(timeout=8.0) is not None
+            time.sleep(0.3)
+        finally:
+            dev.close()
+    assert dev.counters.frames_disconnected == 0

@@ -52,9 +52,16 @@ def test_soak_smoke_injected_faults_each_counted_once(soak_report):
     assert g["delivered_not_in_file"] == 0 and c["delivered_not_in_file"] == 0
     assert g["duplicates"] == 0 and g["out_of_order"] == 0 and g["first_index_in_file"] == 0
     assert c["duplicates"] == 0 and c["out_of_order"] == 0
-    # the glove's frames: sent = in the file + counted lost + those no reader could see
-    assert g["sent"] == (g["in_file"] + g["lost_recorded_total"] + g["missing_in_flight_at_unplug"]
-                         + g["missing_sent_before_reopen"])
+    # the glove's frames: sent = in the file + counted lost on the way + those the unplugs cut
+    disc = g["lost_recorded"]["disconnected"]
+    assert g["sent"] == (g["in_file"] + g["lost_recorded_total"] - disc
+                         + g["missing_in_flight_at_unplug"] + g["missing_sent_before_reopen"])
+    # ... and what the unplugs cut, with the frames never sent meanwhile, is counted as
+    # "disconnected" (an estimate from the frame clock: a frame per unplug)
+    hole = (g["never_sent_while_unplugged"] + g["missing_in_flight_at_unplug"]
+            + g["missing_sent_before_reopen"])
+    assert hole > 0 and abs(disc - hole) <= g["unplugs_injected"] + 0.03 * hole
+    assert c["lost_recorded"]["disconnected"] >= max(1, c["lost_in_queue_at_unplug"])
 
 
 @pytest.mark.slow
