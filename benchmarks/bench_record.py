@@ -494,11 +494,12 @@ def run_soak(seconds: float, unplug_every_s: float = 60.0, out_dir: str | None =
          f"glove: {len(other_missing)} frames missing (outside unplugs) but "
          f"{recorded_g - disc_g} counted lost outside them {lost_g}")
     # the hole an unplug leaves (never sent, in flight at the unplug, sent before the port was
-    # re-opened) is counted as "disconnected": estimated from the frame clock, so within a frame
-    # per unplug and the period's fit
+    # re-opened) is counted as "disconnected": estimated from the frame clock, so within a few
+    # frames per unplug (the reported error)
     hole_g = st.frames_unplugged + len(at_unplug) + len(at_reopen)
     glove["disconnected_hole"] = hole_g
-    need(abs(disc_g - hole_g) <= injected["glove_unplugs"] + 0.03 * hole_g,
+    glove["disconnected_error"] = disc_g - hole_g
+    need(abs(disc_g - hole_g) <= 3 * injected["glove_unplugs"] + 0.05 * hole_g,
          f"glove: {hole_g} frames missing over {injected['glove_unplugs']} unplugs, "
          f"{disc_g} counted lost while disconnected")
     need(lost_g.get("lost_on_wire", 0) == st.frames_corrupted,

@@ -333,6 +333,7 @@ class GloveDevice(StreamDevice[GloveFrame]):
         # stamp before the loss, next frame index, the old link's period, frames seen since,
         # earliest send time of the first new frame they imply]
         self._gap_from: list | None = None
+        self._link_span: list | None = None
         self._prev_end: int | None = None     # stream offset one past the last accepted frame
         self._last_frame_t = time.monotonic()
         self._stall_since: float | None = None
@@ -449,6 +450,7 @@ class GloveDevice(StreamDevice[GloveFrame]):
         self.clock.reset()
         self._last_frame_t = time.monotonic()
         self._stall_since = None
+        self._link_span = None
 
     def _close(self) -> None:
         s, self._serial = self._serial, None
@@ -549,6 +551,10 @@ class GloveDevice(StreamDevice[GloveFrame]):
                 self._count_skipped(start - self._prev_end)
             self._prev_end = end
             ks.append(self.clock.add(t_ns))
+            if self._link_span is None:
+                self._link_span = [ks[-1], t_ns, ks[-1], t_ns]   # first and last (k, r) of the link
+            else:
+                self._link_span[2:] = [ks[-1], t_ns]
         self.clock.update()          # one fit per read: the frames of a burst share it
         for raw, k in zip(batch.raw, ks):
             # never step back behind the previous stamp (a re-anchor or a faster link)
@@ -559,8 +565,21 @@ class GloveDevice(StreamDevice[GloveFrame]):
         if self._gap_from is not None:
             self._track_disconnect_gap(ks, t_ns)
 
-    GAP_FRAMES = 32
-    """Frames of the new link after an unplug that the first frame's send time is taken over."""
+    def _link_period(self) -> float | None:
+        """The frame period for a gap estimate: the clock's fit, unless the link's mean spacing
+        (first to last frame, robust to the bursts that can tilt a short fit) disagrees with it
+        by more than 5 %."""
+        p = self.clock.period_ns
+        sp = self._link_span
+        if sp is None or sp[2] - sp[0] < 20:
+            return p
+        mean = (sp[3] - sp[1]) / (sp[2] - sp[0])
+        return p if p and abs(p - mean) <= 0.05 * mean else mean
+
+    GAP_FRAMES = 64
+    """Frames of the new link after an unplug that the first frame's send time is taken over
+    (1.6 s at 40 Hz): a busy host reads late for a while, and the minimum needs some frames
+    read on time; more frames would multiply the period's error."""
 
     def _track_disconnect_gap(self, ks: list, r_ns: int) -> None:
         """Each new frame k received at r implies that the first frame after the reconnect,
@@ -580,9 +599,9 @@ class GloveDevice(StreamDevice[GloveFrame]):
     def _settle_disconnect_gap(self) -> None:
         """Count the frames missed between the last frame before a loss and the first one after
         the reconnect: the last stamp from the frame clock, the first from the new link's first
-        frames (``_track_disconnect_gap``), over the old link's period. The glove's frames carry no counter, so this is an estimate
-        (exact while the period's error over the gap stays under half a frame); logged as a
-        note, the recorder reports the loss."""
+        frames (``_track_disconnect_gap``), over the old link's period. The glove's frames
+        carry no counter, so this is an estimate (docs/session-format.md gives its error);
+        logged as a note, the recorder reports the loss."""
         t_last, _, p, _, t_next = self._gap_from
         self._gap_from = None
         p = p or self.clock.period_ns        # the old link's fit rests on more frames
@@ -641,7 +660,7 @@ class GloveDevice(StreamDevice[GloveFrame]):
             self._settle_disconnect_gap()
         if self._seq and not isinstance(exc, DeviceLost):
             # an I/O error (unplug), not a stall: a silent firmware sent nothing to miss
-            self._gap_from = [self._last_t_ns, self.clock.k + 1, self.clock.period_ns, 0, None]
+            self._gap_from = [self._last_t_ns, self.clock.k + 1, self._link_period(), 0, None]
         ser = self._reconnect(self._connect, self.config.reconnect_interval_s, f"glove on {self.port}")
         if ser is None:
             return False

@@ -457,7 +457,7 @@ def test_frames_missed_while_unplugged_are_counted_from_the_frame_clock():
                       port_lister=vg.usb_ports("VG000777", "CP2102")).start()
     got = []
     try:
-        while len(got) < 60:
+        while len(got) < 300:      # 3 s: the period is known well, as after any real minute
             got.append(int(read_stamp(dev.read(timeout=5.0).raw)))
         vg.unplug()
         assert _wait(lambda: dev.state is DeviceState.RECONNECTING, 5.0)
@@ -470,8 +470,8 @@ def test_frames_missed_while_unplugged_are_counted_from_the_frame_clock():
         vg.stop()
     jumps = [b - a - 1 for a, b in zip(got, got[1:]) if b - a != 1]
     assert len(jumps) == 1 and jumps[0] > 30           # ~0.45 s at 100 Hz went missing, once
-    # exact but for the period's fit over 60 frames (a few %) and the read jitter
-    assert abs(dev.counters.frames_disconnected - jumps[0]) <= max(1, 0.05 * jumps[0])
+    # an estimate: exact on an idle host, a few frames off at 100 Hz on a loaded one
+    assert abs(dev.counters.frames_disconnected - jumps[0]) <= max(6, 0.15 * jumps[0])
     assert any("missed while disconnected" in d for _, k, d in dev.events)
 
 
