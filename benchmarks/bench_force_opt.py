@@ -9,7 +9,9 @@
    simulated sequences of mixed rigid and deformable objects (generated into a temporary
    directory, never into the repository), or on --data.
 
-Targets (issue 9): <= 35 ms/frame batched and <= 100 ms/frame streaming on a 2-core CPU;
+Targets (issue 17): <= 10 ms/frame batched and <= 30 ms/frame streaming (keypoint pairs) on a
+2-core CPU (issue 9: <= 35 and <= 100); ``--stream-iterations N`` times the streaming path with
+N iterations per frame;
 relative improvement at least the paper's (MPJPE -17 %, PD -32 %, CIoU +35 %) in tactile mode.
 """
 from __future__ import annotations
@@ -51,7 +53,7 @@ def simulate_dataset(n: int, frames: int, seed: int):
     return seqs
 
 
-def bench_speed(seq, hand, noise_mm: float, quick: bool) -> None:
+def bench_speed(seq, hand, noise_mm: float, quick: bool, stream_iterations=None) -> None:
     from recon.eval_refine import perturb
     from recon.force_opt import ForceOptConfig, ObjectBatch, StreamingRefiner, refine
 
@@ -65,6 +67,8 @@ def bench_speed(seq, hand, noise_mm: float, quick: bool) -> None:
           f"{hand.n_vertices} hand vertices, 100 iterations")
     for pairs in ("keypoints", "vertices"):
         cfg = ForceOptConfig(pairs=pairs)
+        if stream_iterations:
+            cfg = ForceOptConfig(pairs=pairs, stream_iterations=stream_iterations)
         t = time.perf_counter()
         res = refine(hand, pose, trans, ObjectBatch(seq.obj_vertices, seq.faces), seq.forces, cfg)
         batched = 1000 * (time.perf_counter() - t) / T
@@ -124,6 +128,8 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--noise-mm", type=float, default=13.6)
     ap.add_argument("--ablation", action="store_true", help="all ablation variants")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--stream-iterations", type=int, default=None,
+                    help="iterations per streaming frame (default: the config's)")
     a = ap.parse_args(argv)
     import torch
 
@@ -150,7 +156,7 @@ def main(argv: list[str]) -> int:
     from recon.eval_refine import detect_convention
 
     hand = hand.with_convention(detect_convention(seqs[0], hand))
-    bench_speed(speed_seq, hand, a.noise_mm, a.quick)
+    bench_speed(speed_seq, hand, a.noise_mm, a.quick, a.stream_iterations)
     bench_accuracy(seqs, hand, a.noise_mm, a.seed, a.ablation)
     return 0
 

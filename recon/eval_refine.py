@@ -3,6 +3,9 @@
 On HOT-style sequences with ground truth (the simulator's output, docs/hot-format.md): start
 from the GT hand pose perturbed by a seeded noise model, refine against the GT object of each
 frame with the glove's forces, and report MPJPE, PD and CIoU (recon.metrics) before and after.
+That is the *oracle* protocol; ``Evaluator(inputs=...)`` takes the realistic protocol's inputs
+instead (recon.refine_protocol: a start that is not the prior, a degraded object, forces read
+through the calibration), the metrics always against the true GT.
 
 Frames: everything is computed in world metres, p_w = p_n * s + c (s, c from ``pc_ply``), the
 frame the HOT MANO translation lives in. Hands are posed with the same model and convention
@@ -94,6 +97,14 @@ class GTSequence:
     """(F, 3) the object mesh's triangles (one topology for the sequence)."""
     hand_vertices: np.ndarray | None = None
     """(T, Vh, 3) GT hand vertices, metres, from pc_hand (only to check the convention)."""
+    force_raw: np.ndarray | None = None
+    """(T, ROWS, COLS) raw ADC counts (simulator output; None for data without them)."""
+    camera: np.ndarray | None = None
+    """(3,) the camera centre in world metres (from ``camera_T_cw``; None: unknown)."""
+    lift: np.ndarray | None = None
+    """(T, 3) the object's rigid translation, metres (simulator output; None: unknown)."""
+    category: str = ""
+    """Object category (the object directory's name without its digits, e.g. ``bottle``)."""
 
     @property
     def frames(self) -> int:
@@ -104,8 +115,8 @@ def load_gt_sequence(path: str | Path, max_frames: int | None = None) -> GTSeque
     """Read one DepthNNN directory; HotFormatError when it has no ground truth."""
     seq = HotSequence(path)
     frames = seq.frames[:max_frames] if max_frames else seq.frames
-    pose, trans, forces, objs, hands = [], [], [], [], []
-    faces = None
+    pose, trans, forces, objs, hands, raws, lifts = [], [], [], [], [], [], []
+    faces = camera = None
     s = c = None
     for fr in frames:
         pc = fr.pointcloud()
@@ -131,9 +142,20 @@ def load_gt_sequence(path: str | Path, max_frames: int | None = None) -> GTSeque
         objs.append(np.asarray(pts["points_obj"], dtype=np.float64) * s + c)
         if "pc_hand" in pts:
             hands.append(np.asarray(pts["pc_hand"], dtype=np.float64) * s + c)
-    hv = np.stack(hands) if len(hands) == len(frames) else None
+        if "force_raw" in pc:
+            raws.append(np.asarray(pc["force_raw"]))
+        if "obj_translation" in pts:
+            lifts.append(np.asarray(pts["obj_translation"], dtype=np.float64).reshape(3))
+        if camera is None and "camera_T_cw" in pc:   # world -> camera: centre = -R^T t
+            T_cw = np.asarray(pc["camera_T_cw"], dtype=np.float64)
+            camera = -T_cw[:3, :3].T @ T_cw[:3, 3]
+    n = len(frames)
+    hv = np.stack(hands) if len(hands) == n else None
     return GTSequence(seq.name, Path(path), s, c, np.stack(pose), np.stack(trans),
-                      np.stack(forces), objs, faces, hv)
+                      np.stack(forces), objs, faces, hv,
+                      np.stack(raws) if len(raws) == n else None, camera,
+                      np.stack(lifts) if len(lifts) == n else None,
+                      Path(path).parent.parent.name.rstrip("0123456789") or "object")
 
 
 def load_gt_dataset(root: str | Path, max_sequences: int | None = None,
@@ -333,14 +355,29 @@ class Evaluator:
     """Holds the data, the hand and the noisy start, so several configs share them."""
 
     def __init__(self, seqs: list[GTSequence], hand, noise_mm: float = PAPER_NET_ONLY_MPJPE_MM,
-                 seed: int = 0, noise_model: NoiseModel = "pose", noise_corr: float = 0.0) -> None:
+                 seed: int = 0, noise_model: NoiseModel = "pose", noise_corr: float = 0.0,
+                 inputs=None) -> None:
+        """``inputs``: what the refinement gets instead of the oracle protocol's (GT object,
+        clean forces, ``perturb``'s start): a callable ``inputs(seqs, hand)`` returning an
+        object with ``start_pose``, ``start_trans`` (per sequence), ``alpha``, ``objects``
+        (per sequence T x (V, 3) metres, the GT faces) and ``forces`` (per sequence
+        (T, ROWS, COLS)) - recon.refine_protocol. Metrics are always against the GT."""
         if not seqs:
             raise ValueError("no sequences to evaluate")
         if hasattr(hand, "with_convention"):
             hand = hand.with_convention(detect_convention(seqs[0], hand))
         self.seqs, self.hand, self.noise_mm, self.seed = seqs, hand, noise_mm, seed
-        self.start_pose, self.start_trans, self.alpha = perturb(seqs, hand, noise_mm, seed,
-                                                                noise_model, noise_corr)
+        if inputs is None:
+            self.start_pose, self.start_trans, self.alpha = perturb(seqs, hand, noise_mm, seed,
+                                                                    noise_model, noise_corr)
+            self.objects = [s.obj_vertices for s in seqs]
+            self.forces = [s.forces for s in seqs]
+            self.inputs = None
+        else:
+            self.inputs = inputs(seqs, hand)
+            self.start_pose, self.start_trans = self.inputs.start_pose, self.inputs.start_trans
+            self.alpha = self.inputs.alpha
+            self.objects, self.forces = self.inputs.objects, self.inputs.forces
         self.gt = [hand.posed(s.pose, s.trans) for s in seqs]
         self._before = [self._metrics(i, self.start_pose[i], self.start_trans[i])
                         for i in range(len(seqs))]
@@ -376,18 +413,19 @@ class Evaluator:
             meshes = self.meshes(i)
             for c, config in enumerate(configs):
                 t = time.perf_counter()
-                forces = s.forces if config.mode == "tactile" else None
+                forces = self.forces[i] if config.mode == "tactile" else None
                 if streaming:
-                    res = _stream(self.hand, config, self.start_pose[i], self.start_trans[i], s,
-                                  forces)
+                    res = _stream(self.hand, config, self.start_pose[i], self.start_trans[i],
+                                  self.objects[i], s.faces, forces)
                 else:
                     res = refine(self.hand, self.start_pose[i], self.start_trans[i],
-                                 ObjectBatch(s.obj_vertices, s.faces), forces, config)
+                                 ObjectBatch(self.objects[i], s.faces), forces, config)
                 secs[c] += time.perf_counter() - t
                 m = self._metrics(i, res.pose, res.trans, meshes)
                 after[c].append(m)
-                per[c].append({"name": s.name, "frames": s.frames,
-                               "before": self._before[i].summary(), "after": m.summary()})
+                per[c].append({"name": s.name, "frames": s.frames, "category": s.category,
+                               "before": self._before[i].summary(), "after": m.summary(),
+                               "metrics_before": self._before[i], "metrics_after": m})
                 if progress:
                     progress(s.frames)
         frames = sum(s.frames for s in self.seqs)
@@ -397,13 +435,13 @@ class Evaluator:
                 for c, config in enumerate(configs)]
 
 
-def _stream(hand, config, pose, trans, seq: GTSequence, forces):
+def _stream(hand, config, pose, trans, objects, faces, forces):
     """One sequence through StreamingRefiner; the results stacked like a batched refine."""
     r = StreamingRefiner(hand, config)
-    out = [r.step(pose[k], trans[k], seq.obj_vertices[k], seq.faces,
-                  None if forces is None else forces[k]) for k in range(seq.frames)]
+    out = [r.step(pose[k], trans[k], objects[k], faces,
+                  None if forces is None else forces[k]) for k in range(len(objects))]
     return replace(out[-1], pose=np.concatenate([o.pose for o in out]),
-                   trans=np.concatenate([o.trans for o in out]), frames=seq.frames,
+                   trans=np.concatenate([o.trans for o in out]), frames=len(objects),
                    diagnostics={k: np.concatenate([o.diagnostics[k] for o in out])
                                 for k in out[-1].diagnostics},
                    seconds=sum(o.seconds for o in out))

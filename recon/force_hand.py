@@ -76,6 +76,7 @@ class HotHandForward:
         self.limit_frames = f64(model.joint_limits.frames).numpy()            # (16, 3, 3)
         self.twist_axes = torch.as_tensor(self.limit_frames[1:, 0].copy())    # (15, 3)
         self._limit_cache: dict = {}
+        self._const_cache: dict = {}
         from scipy.spatial import cKDTree
 
         self.vertex_taxel = torch.as_tensor(
@@ -117,27 +118,46 @@ class HotHandForward:
         every iteration, where per-op overhead dominates at small batch sizes.
         """
         B = pose.shape[0]
+        c = self._consts(pose.dtype)
         rot = axis_angle_to_matrix(pose.reshape(B, 16, 3))
-        J = self.J.to(pose.dtype)
+        J = c["J"]
         R = rot[:, 0]
         Rs, Ps = [R[:, None]], [J[0].expand(B, 1, 3)]
-        Rp, Pp, Jprev = R[:, None], J[0].expand(B, 1, 3), J[0].expand(5, 3)
-        for lvl in self._LEVELS:
-            Jl = J[list(lvl)]
-            Pc = Pp + (Rp @ (Jl - Jprev)[None, :, :, None])[..., 0]
-            Rc = Rp @ rot[:, list(lvl)]
+        Rp, Pp = R[:, None], J[0].expand(B, 1, 3)
+        for lvl, bone in zip(c["levels"], c["bones"]):
+            Pc = Pp + (Rp @ bone)[..., 0]
+            Rc = Rp @ rot[:, lvl]
             Rs.append(Rc)
             Ps.append(Pc)
-            Rp, Pp, Jprev = Rc, Pc, Jl
-        order = self._order
+            Rp, Pp = Rc, Pc
+        order = c["order"]
         Rw = torch.cat(Rs, 1)[:, order]
         Jp = torch.cat(Ps, 1)[:, order]
-        T = Jp - (Rw @ J[..., None])[..., 0]
+        T = Jp - (Rw @ c["J_col"])[..., 0]
         return Rw, Jp, T
+
+    def _consts(self, dtype) -> dict:
+        """The kinematic constants in ``dtype``, converted once (per-call conversions and index
+        tensors cost as much as the arithmetic at the optimiser's batch sizes)."""
+        c = self._const_cache.get(dtype)
+        if c is None:
+            J = self.J.to(dtype)
+            prev = [[0] * 5] + [list(lvl) for lvl in self._LEVELS[:-1]]
+            levels = [torch.as_tensor(lvl) for lvl in self._LEVELS]
+            c = {"J": J, "J_col": J[..., None],
+                 "levels": levels,
+                 "bones": [(J[list(lvl)] - J[p])[None, :, :, None]
+                           for lvl, p in zip(self._LEVELS, prev)],
+                 "order": torch.as_tensor(self._order),
+                 "kp_P": self._kp_P.to(dtype), "kp_w": self._kp_w.to(dtype),
+                 "rfix_T": self.rfix.to(dtype).T.contiguous(),
+                 "tips": self.tips.to(dtype)}
+            self._const_cache[dtype] = c
+        return c
 
     def _world(self, p: torch.Tensor, trans: torch.Tensor) -> torch.Tensor:
         """Model-frame points (B, N, 3) with the wrist at the origin -> world metres."""
-        return p @ self.rfix.to(p).T + trans[:, None, :]
+        return p @ self._consts(p.dtype)["rfix_T"] + trans[:, None, :]
 
     def region_basis(self, weights: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """Per-frame keypoint basis for taxel weights (B, 22, T) (rows sum to 1).
@@ -158,7 +178,8 @@ class HotHandForward:
         """
         Rw, _, T = self._fk(pose)
         if basis is None:
-            P, w = self._kp_P.to(pose), self._kp_w.to(pose)
+            c = self._consts(pose.dtype)
+            P, w = c["kp_P"], c["kp_w"]
             k = torch.einsum("bnik,jnk->bji", Rw, P) + torch.einsum("jn,bni->bji", w, T)
         else:
             P, w = basis[0].to(pose), basis[1].to(pose)

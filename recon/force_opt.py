@@ -101,10 +101,26 @@ class ForceOptConfig:
     """Fixed-M mode: M_j for regions near the object."""
     fixed_contact_m: float = 0.003
     """Fixed-M mode: "near" = keypoint within this distance of the object (or inside)."""
-    force_scale: float = 1.0
-    """Tactile mode: M_j = force_scale * mean region force."""
+    fixed_reach: bool = False
+    """Fixed-M mode with the tactile mode's pairing rule: a point within ``force_reach_m`` of
+    the object counts as near (M = fixed_force) and pairs with its nearest vertex, as a point
+    with force does in tactile mode (so tactile vs fixed-M compares where M comes from, not
+    the pairing)."""
+    force_scale: float = 3.0
+    """Tactile mode: M_j = force_scale * mean region force. 3 ~ 1 / 0.32, the glove's gain
+    against the contact pressure (the realistic sensor, fitted to the real HOT sample): the
+    weights were chosen with forces of the ideal sensor's size (realistic protocol, development
+    seed 1701: 1 -> 3 = -8.7 -> -10.7 % MPJPE; docs/force-optimisation.md)."""
     force_threshold: float = 0.0
     """Region forces <= this count as no force."""
+    force_rel_threshold: float = 0.0
+    """Robust forces: a region whose force is below this fraction of the frame's strongest
+    region counts as no force (row/column crosstalk and noise peaks are ghosts of a few per
+    cent of a pressed cell; 0: off)."""
+    force_persist: int = 0
+    """Contact persistence (batched refinement only; frames in sequence order): a region's
+    force at frame t counts only when the region has force in a majority of the frames
+    t - p .. t + p (p = this; isolated blips are false positives; 0: off)."""
     contact_keypoints: bool = True
     """Tactile mode: the keypoint of a region with force is the force-weighted centroid of its
     taxels (where it touches), not the mean of all its taxels (needs ``hand.region_basis``)."""
@@ -154,6 +170,9 @@ class ForceOptConfig:
     """Prior "net": the net's global-rotation error per axis (one sigma)."""
     prior_sigma_finger_rad: tuple[float, float, float] = NET_SIGMA_FINGER_RAD
     """Prior "net": the net's finger-joint error (twist, flexion, abduction), one sigma each."""
+    prior_sigma_joint_rad: tuple | None = None
+    """Prior "net": optional per-joint sigmas (15 x (twist, flexion, abduction)), MANO finger
+    order, overriding ``prior_sigma_finger_rad`` (a fitted error model, recon.refine_prior)."""
     prior_step: float = 10.0
     """Prior "net": one optimisation unit = prior_step sigmas (an Adam step moves ~ lr *
     prior_step sigmas)."""
@@ -180,6 +199,8 @@ class ForceOptConfig:
         """Check every field (ValueError with one line naming it); returns self."""
         _one_of("mode", self.mode, MODES)
         _one_of("pairs", self.pairs, PAIRS)
+        if self.force_persist < 0 or not 0.0 <= self.force_rel_threshold < 1.0:
+            raise ValueError("force_persist >= 0 and 0 <= force_rel_threshold < 1 required")
         if self.iterations < 0 or self.refresh_every < 1 or self.max_neighbours < 1:
             raise ValueError("iterations >= 0, refresh_every >= 1, max_neighbours >= 1 required")
         if not 0.0 <= self.stream_carry <= 1.0:
@@ -188,6 +209,10 @@ class ForceOptConfig:
         sig = (self.prior_sigma_trans_m, self.prior_sigma_global_rad, *self.prior_sigma_finger_rad)
         if len(self.prior_sigma_finger_rad) != 3 or min(sig) <= 0 or self.prior_step <= 0:
             raise ValueError("prior sigmas (3 finger components) and prior_step must be > 0")
+        if self.prior_sigma_joint_rad is not None:
+            js = np.asarray(self.prior_sigma_joint_rad, dtype=np.float64)
+            if js.shape != (15, 3) or not np.all(js > 0):
+                raise ValueError("prior_sigma_joint_rad must be 15 x 3 positive sigmas")
         if self.limits not in LIMITS:
             raise ValueError(f"limits must be 'paper' or 'model', got {self.limits!r}")
         if not 0 < self.l_min_m < self.l_hat_m or self.radius_m <= 0:
@@ -212,6 +237,8 @@ class ForceOptConfig:
         kw = dict(d)
         if "prior_sigma_finger_rad" in kw:
             kw["prior_sigma_finger_rad"] = tuple(kw["prior_sigma_finger_rad"])
+        if kw.get("prior_sigma_joint_rad") is not None:
+            kw["prior_sigma_joint_rad"] = tuple(tuple(r) for r in kw["prior_sigma_joint_rad"])
         return cls(**kw)
 
 
@@ -457,8 +484,10 @@ def prior_parameterisation(cfg: ForceOptConfig, hand, dtype=torch.float64
     F = (np.asarray(frames, dtype=np.float64)[1:] if frames is not None
          else np.broadcast_to(np.eye(3), (15, 3, 3)))
     sig = np.asarray(cfg.prior_sigma_finger_rad, dtype=np.float64) * s
+    sig = (np.broadcast_to(sig, (15, 3)) if cfg.prior_sigma_joint_rad is None
+           else np.asarray(cfg.prior_sigma_joint_rad, dtype=np.float64) * s)
     # rows of F_j are the joint's (twist, flexion, abduction) axes: axis-angle = F_j^T components
-    fingers = F.transpose(0, 2, 1) * sig[None, None, :]
+    fingers = F.transpose(0, 2, 1) * sig[:, None, :]
     A = np.concatenate([np.eye(3)[None] * cfg.prior_sigma_global_rad * s, fingers])
     return torch.as_tensor(A, dtype=dtype), cfg.prior_sigma_trans_m * s, s
 
@@ -589,11 +618,44 @@ def _point_forces(hand, cfg: ForceOptConfig, forces, B: int, layout, dtype
         per = taxel_forces(f, layout)[:, np.asarray(hand.vertex_taxel)]
     else:
         per = region_forces(f, layout)
-    per = np.where(per > cfg.force_threshold, per * cfg.force_scale, 0.0)
+    keep = per > cfg.force_threshold
+    if cfg.force_rel_threshold > 0 or cfg.force_persist > 0:
+        keep &= robust_has_force(region_forces(f, layout), cfg, hand, use_vertices)
+    per = np.where(keep, per * cfg.force_scale, 0.0)
     basis = None
     if cfg.contact_keypoints and not use_vertices and hasattr(hand, "region_basis"):
         basis = hand.region_basis(contact_weights(f, per > 0, layout, cfg.contact_power))
+        basis = tuple(b.to(dtype) for b in basis)   # once, not per iteration
     return torch.as_tensor(per, dtype=dtype), basis
+
+
+def persistent(has: np.ndarray, p: int) -> np.ndarray:
+    """(B, R) bool -> bool: True where a majority of frames t - p .. t + p are True (frames
+    beyond the ends count as False)."""
+    if p <= 0:
+        return has
+    B = len(has)
+    pad = np.concatenate([np.zeros((p,) + has.shape[1:]), has, np.zeros((p,) + has.shape[1:])])
+    c = np.cumsum(np.concatenate([np.zeros((1,) + has.shape[1:]), pad]), 0)
+    count = c[2 * p + 1:2 * p + 1 + B] - c[:B]
+    return has & (count >= p + 1)
+
+
+def robust_has_force(reg: np.ndarray, cfg: ForceOptConfig, hand=None,
+                     use_vertices: bool = False) -> np.ndarray:
+    """Which hand points keep their force (B, P) after the robust force switches: regions
+    (B, 22) below ``force_rel_threshold`` x the frame's strongest one, or without force in
+    most frames around (``force_persist``), drop out; vertices follow their taxel's region."""
+    has = reg > cfg.force_threshold
+    if cfg.force_rel_threshold > 0:
+        top = reg.max(1, keepdims=True)
+        has &= reg >= cfg.force_rel_threshold * top
+    has = persistent(has, cfg.force_persist)
+    if use_vertices:
+        if getattr(hand, "taxel_region", None) is None:
+            raise ValueError("robust forces with pairs='vertices' need hand.taxel_region")
+        return has[:, np.asarray(hand.taxel_region)[np.asarray(hand.vertex_taxel)]]
+    return has
 
 
 def _variables(pb: _Problem, init_pose, init_trans) -> _Variables:
@@ -703,12 +765,15 @@ def _result(pb: _Problem, var: _Variables, iters: int, history: list[float], pos
 
 def _pairs(objects: ObjectBatch, pts: np.ndarray, cfg, flat, point_force, dtype) -> dict:
     reach = None
+    fixed_reach = cfg.mode == "fixed" and cfg.fixed_reach and cfg.force_reach_m > cfg.radius_m
     if cfg.force_reach_m > cfg.radius_m and point_force is not None:
         reach = np.where(point_force.numpy() > 0, cfg.force_reach_m, 0.0)
+    elif fixed_reach:
+        reach = np.full(pts.shape[:2], cfg.force_reach_m)
     idx, valid, inside, nearest = objects.query(pts, cfg.max_neighbours, cfg.radius_m,
                                                 cfg.inside_nearest, reach)
     if cfg.mode == "fixed":
-        near = (nearest < cfg.fixed_contact_m) | inside
+        near = (nearest < (cfg.force_reach_m if fixed_reach else cfg.fixed_contact_m)) | inside
         force = torch.as_tensor(np.where(near, cfg.fixed_force, 0.0), dtype=dtype)
     elif point_force is not None:
         force = point_force

@@ -56,7 +56,9 @@ def test_force_pulls_hovering_fingertip_onto_surface(box):
     ang = np.arcsin((tz - 0.003) / 0.02)        # tip hovering 3 mm above the surface
     pose = _finger_pose(ang)
     force = region_force(TIP, 0.01)
-    res = refine(hand, pose, [[0, 0, tz]], ObjectBatch([v], f), force, ForceOptConfig())
+    # M = 0.01 (force_scale 1): a light touch, so the barrier (exp(-kappa)) stays strong
+    res = refine(hand, pose, [[0, 0, tz]], ObjectBatch([v], f), force,
+                 ForceOptConfig(force_scale=1.0))
     sd = _tip_sd(hand, res, q)
     assert 0.0 <= sd[TIP] < 0.0008
     # without the force the same start stays where it is (nothing pulls, nothing pushes)

@@ -1,0 +1,192 @@
+"""capture eval net: evaluate the tracking network (issue 16; docs/network.md). Registered by
+``capture.commands.eval``."""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+DESCRIPTION = """\
+Track every sequence of a HOT-layout directory (simulator output or real HOT data, e.g.
+../shared/hot_sample) with the tracking net and score it against the ground truth: object IoU
+(%) and Chamfer distance (mm), hand MPJPE (mm, the IK hand), PD (mm) and CIoU (%), per
+category and overall, and ms per frame. The input is the depth cloud converted from HOT's
+normalised frame to metres and the glove's calibrated forces; nothing of the ground truth.
+
+--split picks the sequences from ROOT/*/<split>.lst (default test; 'all' = every sequence;
+a root without .lst files is evaluated whole). --ablation also runs the net with parts
+switched off at inference (w/o flow, w/o fusion, w/o tactile input, no glove: contact from
+the classifier), side by side with the paper's ablation; these are inference-time ablations of
+the one trained net, not retrained variants (w/o contact constraint needs retraining with
+lambda_C = 0 and is listed as not measured). --error-model computes the net's pose error model
+on the split and writes it into the checkpoint (--model) as its L_o prior.
+
+examples:
+  capture eval net --data /work/netdata/test --split all --json
+  capture eval net --data ../shared/hot_sample --split all
+  capture eval net --data /work/netdata/val --split all --ablation --max-frames 10
+  capture eval net --data /work/netdata/val --split all --model runs/cpu/last.safetensors --error-model
+"""
+
+ABLATION_VARIANTS = (
+    ("full", (), True),
+    ("w/o flow", ("flow",), True),
+    ("w/o fusion", ("fusion",), True),
+    ("w/o tactile input", ("tactile",), True),
+    ("no glove (contact from classifier)", (), False),
+)
+"""(name, parts switched off at inference, glove forces given)."""
+
+PAPER_ABLATION = {
+    "full": {"iou_pct": 80.5, "cd_mm": 10.9, "mpjpe_mm": 13.6, "source": "Tab. corr_abl, HOT"},
+    "w/o flow": {"iou_pct": 64.7, "cd_mm": 20.2, "mpjpe_mm": 16.3, "source": "Tab. corr_abl, HOT"},
+    "w/o tactile input": {"iou_pct": 81.0, "cd_mm": 10.9, "source": "Tab. tactile fusion, HOT"},
+    "w/o contact constraint": {"iou_pct": 75.9, "cd_mm": 12.8, "ciou_pct": 25.3, "mpjpe_mm": 12.0,
+                               "source": "Tab. abl_contact"},
+    "no glove (contact from classifier)": {"iou_pct": 78.3, "cd_mm": 12.1, "ciou_pct": 27.6,
+                                           "mpjpe_mm": 12.1, "source": "Tab. abl_contact"},
+}
+"""The paper's numbers for the same variants (vitam-d-paper.tex)."""
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    from capture.args import integer
+    p = sub.add_parser("net", help="evaluate the tracking network (IoU, CD, MPJPE, PD, CIoU)",
+                       description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", required=True, help="HOT-layout root (simulated or real)")
+    p.add_argument("--model", default=None, help="checkpoint (default: the shipped one)")
+    p.add_argument("--split", default="test", choices=("train", "val", "test", "all"),
+                   help="sequences from ROOT/*/<split>.lst (default test; all = every one)")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.add_argument("--ablation", action="store_true", help="also the inference-time ablations")
+    p.add_argument("--error-model", action="store_true",
+                   help="compute the pose error model on the split and store it in --model")
+    p.add_argument("--max-sequences", type=integer(min=1), default=None)
+    p.add_argument("--max-frames", type=integer(min=1), default=None,
+                   help="frames per sequence (default all)")
+    p.add_argument("--threads", type=integer(min=1), default=None, help="torch threads")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def _nan_to_none(x):
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _nan_to_none(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_nan_to_none(v) for v in x]
+    return x
+
+
+def _paths(data, split, max_sequences):
+    from pathlib import Path
+
+    from recon.net.data import split_sequences
+    has_lists = any(Path(data).glob("*/*.lst"))
+    use = None if split == "all" or not has_lists else split
+    return use, split_sequences(data, use)[:max_sequences]
+
+
+def _fmt(v, nd=1):
+    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{nd}f}"
+
+
+def run(args) -> int:
+    from pathlib import Path
+
+    from capture.cli import CommandError
+    if not Path(args.data).is_dir():
+        raise CommandError(f"--data {args.data}: no such directory")
+    if args.model is not None and not Path(args.model).is_file():
+        raise CommandError(f"--model {args.model}: no such file")
+    if args.error_model and args.model is None:
+        raise CommandError("--error-model writes into the checkpoint: give it with --model")
+    import torch
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    from drivers.errors import HotFormatError
+    from drivers.hot import HotSequence
+    from recon.net.checkpoint import load_checkpoint, save_checkpoint
+    from recon.net.evaluate import evaluate
+    from recon.net.tracker import SHIPPED, Tracker
+
+    split, paths = _paths(args.data, args.split, args.max_sequences)
+    if not paths:
+        raise CommandError(f"{args.data}: no sequences in split {args.split!r}")
+    model = args.model or str(SHIPPED)
+    try:
+        net, meta, extra = load_checkpoint(model)
+    except FileNotFoundError:
+        raise CommandError(f"no tracking-net checkpoint at {model}") from None
+    except (ValueError, OSError) as e:
+        raise CommandError(f"{model}: {e}") from None
+    from tqdm import tqdm
+    per_seq = [min(len(HotSequence(p)), args.max_frames or 10 ** 9) for p in paths]
+    variants = ABLATION_VARIANTS if args.ablation else ABLATION_VARIANTS[:1]
+    total = sum(per_seq) * len(variants) + (sum(per_seq) if args.error_model else 0)
+    bar = tqdm(total=total, unit="frame", disable=args.quiet, file=sys.stderr, desc="eval net")
+
+    def progress(name, t, n):
+        bar.update(1)
+        bar.set_postfix_str(name)
+    results = {}
+    try:
+        for name, ablate, with_forces in variants:
+            bar.set_description(f"eval net: {name}")
+            tr = Tracker(net, ablate=ablate)
+            results[name] = evaluate(args.data, tr, split, max_sequences=args.max_sequences,
+                                     max_frames=args.max_frames, progress=progress,
+                                     forces=with_forces)
+        em = None
+        if args.error_model:
+            from recon.net.error_model import error_model
+            bar.set_description("eval net: error model")
+            em = error_model(net, args.data, split, max_sequences=args.max_sequences,
+                             max_frames=args.max_frames, progress=progress)
+    except HotFormatError as e:
+        raise CommandError(str(e)) from None
+    finally:
+        bar.close()
+    if em is not None:
+        meta = dict(meta, error_model=em, error_model_epoch=meta.get("epoch"))
+        save_checkpoint(model, net, meta, extra=extra)
+    out = dict(results["full"])
+    out["split"] = args.split
+    out["model"] = model
+    if args.ablation:
+        out["ablation"] = {"kind": "inference-time (one trained net, parts switched off)",
+                           "variants": {k: {m: v[m] for m in ("iou_pct", "cd_mm", "mpjpe_mm",
+                                                              "pd_mm", "ciou_pct", "frames")}
+                                        for k, v in results.items()},
+                           "not_measured": {"w/o contact constraint": "needs retraining with "
+                                                                      "lambda_C = 0"},
+                           "paper": PAPER_ABLATION}
+    if em is not None:
+        out["error_model"] = em
+    if args.json:
+        print(json.dumps(_nan_to_none(out), indent=1, allow_nan=False))
+        return 0
+    print(f"{out['frames']} frames ({args.split}), {out['ms_per_frame']:.1f} ms per frame, "
+          f"{out['empty_meshes']} empty meshes")
+    print(f"{'category':12s} {'IoU %':>7s} {'CD mm':>7s} {'MPJPE':>7s} {'PD mm':>7s} {'CIoU %':>7s} frames")
+    rows = list(out["per_category"].items()) + [("all", out)]
+    for c, r in rows:
+        print(f"{c:12s} {_fmt(r['iou_pct']):>7s} {_fmt(r['cd_mm']):>7s} {_fmt(r['mpjpe_mm']):>7s} "
+              f"{_fmt(r['pd_mm']):>7s} {_fmt(r['ciou_pct']):>7s} {r['frames']}")
+    if args.ablation:
+        print("\nablation (inference-time)      ours: IoU / CD / MPJPE / CIoU      paper (HOT): IoU / CD / MPJPE / CIoU")
+        names = [n for n, _, _ in variants] + ["w/o contact constraint"]
+        for n in names:
+            r = results.get(n)
+            p = PAPER_ABLATION.get(n, {})
+            ours = ("not measured (needs retraining)" if r is None else
+                    " / ".join(_fmt(r[k]) for k in ("iou_pct", "cd_mm", "mpjpe_mm", "ciou_pct")))
+            paper = " / ".join(_fmt(p.get(k)) for k in ("iou_pct", "cd_mm", "mpjpe_mm", "ciou_pct"))
+            print(f"  {n:36s} {ours:34s} {paper}")
+    if em is not None:
+        print(f"error model ({em['frames']} frames) written to {model}: MPJPE {em['mpjpe_mm']:.1f} mm, "
+              f"sigma trans {1e3 * em['sigma_trans_m']:.1f} mm, global {em['sigma_global_rad']:.3f} rad, "
+              f"fingers (twist, flexion, abduction) {', '.join(f'{x:.3f}' for x in em['sigma_finger_rad'])} rad")
+    return 0
