@@ -214,11 +214,22 @@ def test_set_time_offset_refuses_live_and_stores(tmp_path, session_file):
 
 
 def test_demo_runs(tmp_path):
-    r = run_capture("demo", "--duration", 2, "--out", tmp_path / "demo.h5", timeout=90)
+    from recon.net.tracker import SHIPPED
+
+    r = run_capture("demo", "--duration", 2, "--out", tmp_path / "demo.h5",
+                    "--reconstruct-frames", 4, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "sound" in r.stdout and "camera" in r.stdout
     with Session(tmp_path / "demo.h5") as s:
         assert s.camera.kind == "points" and len(s.camera) > 20 and len(s.glove) > 40
+    if SHIPPED.exists():       # the demo ends with a reconstruction of what it recorded
+        from sessions.reconstruction import open_reconstruction
+
+        with open_reconstruction(tmp_path / "demo.recon.h5") as rec:
+            assert rec.frames == 4 and rec.status == "complete"
+            assert rec.hand(0).vertices.shape[1] == 3
+    else:
+        assert "reconstruction skipped" in r.stdout
 
 
 def test_record_out_names_a_directory(tmp_path):

@@ -1,15 +1,20 @@
-"""capture demo: record ~10 s from the virtual glove and a replay camera, then show the file."""
+"""capture demo: record ~10 s from the virtual glove and a replay camera, show the file, then
+reconstruct its first seconds (network + force-aware refinement) and print the summary."""
 from __future__ import annotations
 
 import argparse
 
 NAME = "demo"
-HELP = "record ~10 s from the virtual glove + a replay camera (self-generated data), then show it"
+HELP = ("record ~10 s from the virtual glove + a replay camera (self-generated data), show it, "
+        "then reconstruct its first seconds")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=10.0, help="seconds to record (default 10)")
     p.add_argument("--out", metavar="FILE.h5", help="default ./recordings/demo-<UTC>.h5")
+    p.add_argument("--model", metavar="PATH", help="tracking-net checkpoint (default: the shipped one)")
+    p.add_argument("--reconstruct-frames", type=int, default=60, metavar="N",
+                   help="camera frames to reconstruct (default 60, 2 s; 0: skip)")
 
 
 def run(args) -> int:
@@ -23,6 +28,8 @@ def run(args) -> int:
 
     if args.duration <= 0:
         raise CommandError("--duration must be > 0")
+    if args.reconstruct_frames < 0:
+        raise CommandError("--reconstruct-frames must be >= 0")
     out = args.out or default_out(prefix="demo-")
     with tempfile.TemporaryDirectory(prefix="vitam-demo-") as tmp:
         seq = write_demo_sequence(tmp)
@@ -36,6 +43,52 @@ def run(args) -> int:
         rc = record.record_and_report(req, prog="capture demo")
         if rc:
             return rc
+        norm = _normalisation(seq)
     print()
     info.show(out)
-    return validate.check(out)
+    rc = validate.check(out)
+    if rc or not args.reconstruct_frames:
+        return rc
+    return _reconstruct(out, args, norm)
+
+
+def _normalisation(seq) -> tuple:
+    """The replayed sequence's normalised frame (the recording stores HOT's normalised clouds
+    as the replay camera served them; the sequence's own pc_ply says how they map to metres)."""
+    from drivers.hot import HotSequence
+    from recon.hand.hot_adapter import normalisation
+
+    c, s = normalisation(HotSequence(seq)[0].pointcloud()["pc_ply"])
+    return tuple(float(x) for x in c), float(s)
+
+
+def _reconstruct(out, args, norm) -> int:
+    import sys
+
+    from tqdm import tqdm
+
+    from capture.commands.reconstruct import print_table
+    from drivers.errors import first_line
+    from recon.reconstruct import ReconstructConfig, load_model, reconstruct_session
+
+    cfg = ReconstructConfig(model=args.model, frames=(0, args.reconstruct_frames),
+                            hot_normalisation=norm)
+    print()
+    try:
+        model = load_model(cfg.model, cfg)
+    except (FileNotFoundError, ValueError, OSError) as e:
+        print(f"demo: reconstruction skipped: {first_line(e)}")
+        return 0
+    print(f"demo: reconstructing the first {args.reconstruct_frames} camera frames "
+          f"(network + tactile refinement)")
+    with tqdm(total=args.reconstruct_frames, unit="frame", desc="reconstruct", disable=None,
+              file=sys.stderr) as bar:
+        def prog(done, total):
+            bar.total = total
+            bar.n = done
+            bar.refresh()
+        summ = reconstruct_session(out, None, cfg, model=model, progress=prog)
+    print_table([summ])
+    if summ.ok:
+        print(f"demo: result {summ.out} (view it: capture export {summ.out} --gltf demo.glb)")
+    return 0 if summ.ok else 1

@@ -1,4 +1,5 @@
-"""capture export: session -> HOT layout or Open3D RGBD dataset."""
+"""capture export: session -> HOT layout or Open3D RGBD dataset; reconstruction -> meshes,
+glTF, hand parameters or HOT-layout predictions."""
 from __future__ import annotations
 
 import argparse
@@ -6,28 +7,61 @@ import argparse
 from drivers.errors import first_line
 
 NAME = "export"
-HELP = "export a session to the HOT layout (--hot DIR) or Open3D's RGBD dataset layout (--open3d DIR)"
-DESCRIPTION = """--hot DIR: write the session as a HOT-style sequence under DIR
+HELP = ("export a session (--hot DIR, --open3d DIR) or a reconstruction S.recon.h5 (--meshes DIR, "
+        "--gltf FILE, --params FILE, --hot DIR)")
+DESCRIPTION = """A session S.h5:
+--hot DIR: write the session as a HOT-style sequence under DIR
 (<class>/<object>/SequenceNNN/DepthNNN/FrameNNN/{pointcloud,points}.npz and split lists). Imported
 sequences come back bit-exact; live recordings are written per synchronised pair (points from the
 depth image in camera-frame metres, force from the calibration).
 --open3d DIR: depth sessions as depth/NNNNNN.png (16-bit mm), color/ (grey placeholders),
-camera_intrinsic.json and config.json for Open3D's reconstruction system."""
+camera_intrinsic.json and config.json for Open3D's reconstruction system.
+
+A reconstruction S.recon.h5 (capture reconstruct; metres in the result's frame):
+--meshes DIR: hand_NNNNNN.ply and object_NNNNNN.ply per frame (--mesh-format obj for OBJ).
+--gltf FILE: one animated binary glTF scene (.glb), frames shown at the session's times.
+--params FILE: hand pose, translation, shape and joints per frame (.npz or .json) with units,
+frame, handedness and the MANO convention stated.
+--hot DIR: the predictions in the HOT layout (mano, points_obj + faces, pc_hand; n.u.) beside
+the session's clouds and forces (the session must be where the result says, or --session).
+--net exports the network's hand instead of the refined one."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("session", help="session file (.h5)")
+    p.add_argument("session", help="session file (.h5) or reconstruction (.recon.h5)")
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--hot", metavar="DIR", help="HOT dataset root to write into")
     g.add_argument("--open3d", metavar="DIR", help="Open3D RGBD dataset directory to create")
+    g.add_argument("--meshes", metavar="DIR", help="reconstruction: per-frame hand and object meshes")
+    g.add_argument("--gltf", metavar="FILE", help="reconstruction: one animated glTF scene (.glb)")
+    g.add_argument("--params", metavar="FILE", help="reconstruction: hand parameters (.npz or .json)")
     p.add_argument("--max-skew-ms", type=float, default=50.0,
                    help="pairing tolerance for live recordings (default 50 ms)")
+    p.add_argument("--mesh-format", choices=("ply", "obj"), default="ply", help="--meshes file format")
+    p.add_argument("--net", action="store_true", help="reconstruction: the network's hand, not the refined one")
+    p.add_argument("--session", dest="source_session", metavar="S.h5",
+                   help="reconstruction --hot: the source session (default: the path the result stores)")
+
+
+def _is_reconstruction(path) -> bool:
+    from sessions.reconstruction import open_reconstruction
+    try:
+        open_reconstruction(path).close()
+    except Exception:
+        return False
+    return True
 
 
 def run(args) -> int:
+    from capture.cli import CommandError
+
+    if _is_reconstruction(args.session):
+        return _run_reconstruction(args)
+    if args.meshes or args.gltf or args.params:
+        raise CommandError(f"{args.session} is not a reconstruction (S.recon.h5): --meshes, --gltf "
+                           f"and --params export results of 'capture reconstruct'")
     from tqdm import tqdm
 
-    from capture.cli import CommandError
     from sessions.format import SessionFormatError
     from sessions.hot_io import export_hot, export_open3d
     from sessions.reader import Session
@@ -52,5 +86,46 @@ def run(args) -> int:
                 out = export_open3d(args.session, args.open3d, progress=bar.update)
     except SessionFormatError as e:
         raise CommandError(first_line(e)) from None
+    print(f"wrote {out}")
+    return 0
+
+
+def _run_reconstruction(args) -> int:
+    from tqdm import tqdm
+
+    from capture.cli import CommandError
+    from recon.reconstruct import export as X
+    from sessions.format import SessionFormatError
+    from sessions.reconstruction import open_reconstruction
+
+    if args.open3d:
+        raise CommandError("--open3d exports sessions, not reconstructions")
+    refined = not args.net
+    try:
+        with open_reconstruction(args.session) as r:
+            if r.frames == 0:
+                raise CommandError(f"{args.session} has no reconstructed frames")
+            partial = r.status != "complete"
+            with tqdm(total=r.frames, unit="frame", desc="export", disable=None) as bar:
+                if args.meshes:
+                    files = X.export_meshes(r, args.meshes, args.mesh_format, refined,
+                                            progress=bar.update)
+                    out = f"{len(files)} meshes in {args.meshes}"
+                elif args.gltf:
+                    out = X.export_gltf(r, args.gltf, refined, progress=bar.update)
+                elif args.params:
+                    out = X.export_params(r, args.params)
+                else:
+                    from sessions.reader import Session
+                    src = args.source_session or r.source.get("path")
+                    if not src:
+                        raise CommandError(f"{args.session} names no source session; give --session")
+                    with Session(src) as s:
+                        out = X.export_hot(r, s, args.hot, refined, progress=bar.update)
+    except (SessionFormatError, ValueError, FileExistsError, OSError) as e:
+        raise CommandError(first_line(e)) from None
+    if partial:
+        print(f"note: {args.session} is partial (run 'capture reconstruct --resume'); "
+              f"exported the frames it has")
     print(f"wrote {out}")
     return 0

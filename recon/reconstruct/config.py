@@ -1,0 +1,127 @@
+"""``ReconstructConfig``: every setting of a reconstruction run, stored verbatim (``to_dict``)
+in each result file (docs/reconstruction-format.md)."""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+
+REFINE_MODES = ("tactile", "fixed", "off")
+
+
+def _box(v, name: str) -> tuple:
+    try:
+        lo, hi = (tuple(float(x) for x in c) for c in v)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be ((x, y, z), (x, y, z)) in metres") from None
+    if len(lo) != 3 or len(hi) != 3 or not all(a < b for a, b in zip(lo, hi)):
+        raise ValueError(f"{name} must be ((xmin, ymin, zmin), (xmax, ymax, zmax)) with min < max")
+    return lo, hi
+
+
+@dataclass
+class ReconstructConfig:
+    """Settings of ``reconstruct_session`` / ``Reconstructor``. Validated on construction
+    (ValueError, one line naming the field). Lengths in metres."""
+
+    refine: str = "tactile"
+    """Force-aware refinement: ``tactile`` (the glove's forces), ``fixed`` (the fixed-M
+    ablation: no forces needed) or ``off`` (the network alone). A session without a glove
+    stream runs ``fixed`` (with a warning)."""
+    frames: tuple | None = None
+    """(start, stop) camera frames of the session to reconstruct (Python slice rules, stop None:
+    to the end); None: all."""
+    model: str | None = None
+    """Tracking-net checkpoint (.safetensors); None: the shipped one."""
+    max_skew_ms: float = 50.0
+    """A camera frame is reconstructed only with a glove frame within this skew (sessions
+    with a glove stream)."""
+    chunk: int = 16
+    """Frames tracked, then refined in one batch (the unit written between flushes)."""
+    threads: int | None = None
+    """Torch threads of the network (None: leave torch's setting; a Ray actor sets its CPUs)."""
+    mesh_resolution: int | None = None
+    """SDF grid resolution the object mesh is extracted at (None: the net's grid)."""
+    ik_iterations: int | None = None
+    """L-BFGS iterations of the network's hand IK (None: the net's setting)."""
+    workspace_world: tuple = ((-0.6, -0.6, 0.005), (0.6, 0.6, 0.8))
+    """Crop box in the world frame (sessions with extrinsics; z up, table at z = 0: the lower
+    z bound drops the table plane)."""
+    workspace_camera: tuple = ((-1.0, -1.0, 0.1), (1.0, 1.0, 1.5))
+    """Crop box in the camera frame (sessions without extrinsics; z forward)."""
+    hot_normalisation: tuple | None = None
+    """(centre (3,) m, scale m) of clouds stored in HOT's normalised frame when the session does
+    not store its own (a live recording of a HOT replay): p_m = p_n * scale + centre."""
+    min_points: int = 32
+    """A frame with fewer points after the crop stops the session with a one-line reason (the
+    frames before it are kept)."""
+    force_opt: dict = field(default_factory=dict)
+    """Overrides of recon.force_opt.ForceOptConfig (its ``mode`` comes from ``refine``)."""
+
+    def __post_init__(self) -> None:
+        if self.refine not in REFINE_MODES:
+            raise ValueError(f"refine must be one of {', '.join(REFINE_MODES)}, got {self.refine!r}")
+        if self.frames is not None:
+            try:
+                a, b = self.frames
+                a = int(a)
+                b = None if b is None else int(b)
+            except (TypeError, ValueError):
+                raise ValueError("frames must be (start, stop) with integers (stop may be None)") from None
+            self.frames = (a, b)
+        if not self.max_skew_ms > 0:
+            raise ValueError("max_skew_ms must be > 0")
+        if int(self.chunk) < 1:
+            raise ValueError("chunk must be >= 1")
+        self.chunk = int(self.chunk)
+        if self.threads is not None and int(self.threads) < 1:
+            raise ValueError("threads must be >= 1 (or None)")
+        if self.mesh_resolution is not None and int(self.mesh_resolution) < 8:
+            raise ValueError("mesh_resolution must be >= 8")
+        if self.ik_iterations is not None and int(self.ik_iterations) < 0:
+            raise ValueError("ik_iterations must be >= 0")
+        self.workspace_world = _box(self.workspace_world, "workspace_world")
+        self.workspace_camera = _box(self.workspace_camera, "workspace_camera")
+        if self.hot_normalisation is not None:
+            try:
+                c, s = self.hot_normalisation
+                c = tuple(float(x) for x in c)
+                s = float(s)
+            except (TypeError, ValueError):
+                raise ValueError("hot_normalisation must be ((cx, cy, cz), scale)") from None
+            if len(c) != 3 or not s > 0:
+                raise ValueError("hot_normalisation must be ((cx, cy, cz), scale > 0)")
+            self.hot_normalisation = (c, s)
+        if int(self.min_points) < 1:
+            raise ValueError("min_points must be >= 1")
+        self.force_opt = dict(self.force_opt or {})
+        if "mode" in self.force_opt:
+            raise ValueError("force_opt must not set 'mode' (use refine)")
+        self.force_opt_config()       # unknown or bad overrides fail here, not mid-run
+
+    def force_opt_config(self, mode: str | None = None):
+        """The ForceOptConfig of the refinement (``mode`` overrides ``refine``)."""
+        from recon.force_opt import ForceOptConfig
+        d = dict(self.force_opt)
+        d["mode"] = mode or self.refine
+        return ForceOptConfig.from_dict(d)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["model"] = None if self.model is None else str(self.model)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ReconstructConfig":
+        """The config ``to_dict`` (or its JSON round trip) describes; unknown keys are an error."""
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown reconstruction setting(s): {', '.join(unknown)}")
+        return cls(**d)
+
+    def same_run(self, other: "ReconstructConfig") -> bool:
+        """Whether a result made with ``other`` may be continued with this config (everything
+        but the thread count equal)."""
+        a, b = self.to_dict(), other.to_dict()
+        a.pop("threads"), b.pop("threads")
+        import json
+        return json.dumps(a, sort_keys=True, default=list) == json.dumps(b, sort_keys=True, default=list)

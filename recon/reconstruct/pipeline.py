@@ -1,0 +1,447 @@
+"""The pipeline: network tracking over a session's frames in order, then DF-Field refinement of
+each frame's hand against that frame's predicted object with the session's forces, written
+frame by frame to ``S.recon.h5`` (sessions.reconstruction).
+
+Offline (``reconstruct_session``): frames are tracked one by one (the tracker caches the
+previous frame's features), and every ``chunk`` frames the chunk is refined in one batched
+optimisation (``recon.force_opt.refine``; frames are independent, so a batch equals refining
+them one by one) and appended. Near-live (``Reconstructor.frame``): one frame at a time with
+``StreamingRefiner``. Both assemble a frame the same way (``_assemble``).
+
+The network's hand is posed in the hand model's own frame (``convention="model"``: world =
+model(pose) + trans), in the frame the points come in (world, or camera without extrinsics).
+"""
+from __future__ import annotations
+
+import hashlib
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from drivers.errors import SessionFormatError, first_line
+from sessions.reconstruction import (ENERGIES, FrameRecord, HandFrame, ReconstructionWriter,
+                                     identity_mismatch, open_reconstruction, result_path,
+                                     source_identity)
+
+from .config import ReconstructConfig
+from .frames import SessionFrames
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Model", "load_model", "Reconstructor", "FrameResult", "ReconstructSummary",
+           "reconstruct_session", "result_path"]
+
+
+# ---- the model ---------------------------------------------------------------------------------
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+@dataclass
+class Model:
+    """A loaded tracking net (``tracker``), the optimiser's view of its hand (``hand``) and the
+    checkpoint's identity (``info``: path, sha256, net config, meta), stored with each result."""
+
+    tracker: object
+    hand: object
+    info: dict
+
+    @property
+    def n_taxels(self) -> int:
+        return int(self.tracker.hand.n_taxels)
+
+
+def load_model(path: str | Path | None = None, config: ReconstructConfig | None = None) -> Model:
+    """Load the checkpoint at ``path`` (None: the shipped one). FileNotFoundError (one line)
+    when there is none; ValueError for a file that is not a vitam-net checkpoint."""
+    from recon.force_hand import HotHandForward
+    from recon.net.checkpoint import read_header
+    from recon.net.tracker import SHIPPED, load
+
+    cfg = config or ReconstructConfig()
+    p = Path(path) if path is not None else SHIPPED
+    if not p.is_file():
+        if path is None:
+            raise FileNotFoundError(f"no trained tracking-net checkpoint is shipped yet ({p}); "
+                                    f"give one with --model PATH")
+        raise FileNotFoundError(f"{p}: no such checkpoint")
+    try:
+        head = read_header(p)
+    except ValueError:
+        raise
+    except Exception as e:
+        raise ValueError(f"{p} is not a tracking-net checkpoint ({first_line(e)})") from None
+    tracker = load(p, mesh_resolution=cfg.mesh_resolution, ik_iterations=cfg.ik_iterations)
+    hand = HotHandForward(tracker.hand, convention="model")
+    info = {"path": str(p.resolve()), "sha256": _sha256(p), "config": head["config"].to_dict(),
+            "meta": head["meta"], "version": head["version"]}
+    return Model(tracker, hand, info)
+
+
+# ---- one frame ---------------------------------------------------------------------------------
+@dataclass
+class FrameResult:
+    """One reconstructed frame: what the writer stores (``record``) plus the raw network
+    prediction (``prediction``, recon.net.tracker.FramePrediction)."""
+
+    net: HandFrame
+    refined: HandFrame
+    object_vertices: np.ndarray
+    object_faces: np.ndarray
+    contact: np.ndarray
+    taxels_net: np.ndarray
+    taxels_refined: np.ndarray
+    forces: np.ndarray | None
+    energies: dict
+    pairs: int
+    iterations: int
+    net_ms: float
+    refine_ms: float
+    prediction: object = None
+
+    def record(self, camera_index: int = -1, glove_index: int = -1, skew_ms: float = float("nan"),
+               timestamp_s: float = float("nan")) -> FrameRecord:
+        d = {k: getattr(self, k) for k in FrameRecord.__dataclass_fields__
+             if k not in ("camera_index", "glove_index", "skew_ms", "timestamp_s")}
+        return FrameRecord(camera_index=camera_index, glove_index=glove_index, skew_ms=skew_ms,
+                           timestamp_s=timestamp_s, **d)
+
+
+def _posed(model: Model, pose: np.ndarray, trans: np.ndarray):
+    """(joints (B, 21, 3), vertices (B, V, 3), taxels (B, T, 3)) metres."""
+    import torch
+    j, v = model.hand.posed(pose, trans)
+    h = model.tracker.hand
+    with torch.no_grad():
+        tx = h.forward(torch.as_tensor(np.asarray(pose).reshape(-1, 48), dtype=h.dtype),
+                       torch.as_tensor(np.asarray(trans).reshape(-1, 3), dtype=h.dtype),
+                       with_mesh=False).taxels
+    return j, v, tx.numpy().astype(np.float64)
+
+
+def _assemble(model: Model, preds: list, pose_r: np.ndarray, trans_r: np.ndarray,
+              diag: dict | None, refine_ms: np.ndarray, taxel_forces: list) -> list[FrameResult]:
+    """FrameResults of B frames from the predictions and the refined pose/translation."""
+    p0 = np.stack([np.asarray(p.pose, np.float64) for p in preds])
+    t0 = np.stack([np.asarray(p.trans, np.float64) for p in preds])
+    jn, vn, txn = _posed(model, p0, t0)
+    jr, vr, txr = _posed(model, pose_r, trans_r)
+    out = []
+    zero = np.zeros(10)
+    for b, p in enumerate(preds):
+        en = {k: float(diag[k][b]) if diag is not None else float("nan") for k in ENERGIES}
+        out.append(FrameResult(
+            net=HandFrame(p0[b], t0[b], zero, jn[b], vn[b]),
+            refined=HandFrame(pose_r[b], trans_r[b], zero, jr[b], vr[b]),
+            object_vertices=np.asarray(p.mesh_vertices, np.float32),
+            object_faces=np.asarray(p.mesh_faces, np.int32),
+            contact=np.asarray(p.contact, bool).reshape(-1), taxels_net=txn[b], taxels_refined=txr[b],
+            forces=taxel_forces[b], energies=en,
+            pairs=int(diag["pairs"][b]) if diag is not None else 0,
+            iterations=int(diag["iterations"][b]) if diag is not None else 0,
+            net_ms=float(p.timings.get("total", float("nan"))), refine_ms=float(refine_ms[b]),
+            prediction=p))
+    return out
+
+
+def refine_chunk(model: Model, preds: list, forces: list, mode: str, config: ReconstructConfig,
+                 layout=None) -> list[FrameResult]:
+    """Refine B tracked frames in one batch (frames whose predicted mesh is empty keep the
+    network's hand, with NaN energies). ``forces``: per frame (24, 48) or None."""
+    from recon.force_opt import ObjectBatch, refine
+    from drivers.glove_layout import default_layout
+
+    lay = layout or default_layout()
+    B = len(preds)
+    pose = np.stack([np.asarray(p.pose, np.float64) for p in preds])
+    trans = np.stack([np.asarray(p.trans, np.float64) for p in preds])
+    ok = [b for b, p in enumerate(preds) if len(p.mesh_faces) and len(p.mesh_vertices)]
+    diag = {k: np.full(B, np.nan) for k in ENERGIES}
+    diag["pairs"] = np.zeros(B)
+    diag["iterations"] = np.zeros(B)
+    refine_ms = np.zeros(B)
+    if ok:
+        cfg = config.force_opt_config(mode)
+        objs = ObjectBatch([preds[b].mesh_vertices for b in ok], [preds[b].mesh_faces for b in ok])
+        f = None
+        if mode == "tactile":
+            f = np.stack([forces[b] for b in ok])
+        res = refine(model.hand, pose[ok], trans[ok], objs, f, cfg, layout=lay)
+        pose[ok], trans[ok] = res.pose, res.trans
+        for k in diag:
+            diag[k][ok] = res.diagnostics[k]
+        refine_ms[ok] = res.ms_per_frame
+    tf = [None if fo is None else lay.gather(np.asarray(fo, np.float64)[None])[0] for fo in forces]
+    return _assemble(model, preds, pose, trans, diag, refine_ms, tf)
+
+
+class Reconstructor:
+    """Per-frame reconstruction for near-live use: ``reset()``, then ``frame(points, forces)``
+    for each new frame (network step + streaming refinement of that frame)."""
+
+    def __init__(self, config: ReconstructConfig | None = None, tracker=None,
+                 model: Model | None = None) -> None:
+        from recon.force_opt import StreamingRefiner
+        self.config = config or ReconstructConfig()
+        if model is None:
+            if tracker is not None:
+                from recon.force_hand import HotHandForward
+                model = Model(tracker, HotHandForward(tracker.hand, convention="model"),
+                              {"path": None, "sha256": None})
+            else:
+                model = load_model(self.config.model, self.config)
+        self.model = model
+        from drivers.glove_layout import default_layout
+        self.layout = default_layout()
+        self._refiners = {}
+        self._stream = StreamingRefiner
+        self.reset()
+
+    def reset(self) -> None:
+        """Start a new sequence (no flow from the previous frame, no carried correction)."""
+        self.model.tracker.reset()
+        for r in self._refiners.values():
+            r.reset()
+
+    def _refiner(self, mode: str):
+        if mode not in self._refiners:
+            self._refiners[mode] = self._stream(self.model.hand, self.config.force_opt_config(mode),
+                                                self.layout)
+        return self._refiners[mode]
+
+    def frame(self, points_world, forces=None) -> FrameResult:
+        """One frame: ``points_world`` (n, 3) metres (world frame, or the camera frame without
+        extrinsics), ``forces`` (24, 48) calibrated or None (no glove: the contact classifier
+        and ``fixed`` refinement)."""
+        pred = self.model.tracker.step(points_world, forces)
+        mode = self.config.refine if forces is not None or self.config.refine == "off" else "fixed"
+        pose = np.asarray(pred.pose, np.float64)[None]
+        trans = np.asarray(pred.trans, np.float64)[None]
+        diag, ms = None, np.zeros(1)
+        if len(pred.mesh_faces):
+            res = self._refiner(mode).step(pred.pose, pred.trans, pred.mesh_vertices,
+                                           pred.mesh_faces, forces if mode == "tactile" else None)
+            pose, trans, diag, ms = res.pose, res.trans, res.diagnostics, np.array([res.ms_per_frame])
+        tf = None if forces is None else self.layout.gather(np.asarray(forces, np.float64)[None])[0]
+        return _assemble(self.model, [pred], pose, trans, diag, ms, [tf])[0]
+
+
+# ---- a whole session -------------------------------------------------------------------------
+@dataclass
+class ReconstructSummary:
+    """What one session's run did. status: done | skipped | failed | cancelled | up-to-date."""
+
+    session: str
+    out: str
+    frames: int
+    status: str
+    reason: str = ""
+    net_ms: float = float("nan")
+    refine_ms: float = float("nan")
+    write_ms: float = float("nan")
+    seconds: float = 0.0
+    total: int = 0
+    resumed_from: int = 0
+    warnings: list = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return self.status in ("done", "up-to-date")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ReconstructSummary":
+        return cls(**d)
+
+
+def reconstruct_session(session_path, out=None, config: ReconstructConfig | None = None, *,
+                        resume: bool = False, force: bool = False,
+                        progress: Callable[[int, int], None] | None = None,
+                        cancel: Callable[[], bool] | None = None,
+                        model: Model | None = None) -> ReconstructSummary:
+    """Reconstruct one session into ``result_path(session_path, out)`` (``out``: a folder, or
+    None: beside the session). The session is opened read-only. Never raises for a bad session
+    or result file: the summary says skipped / failed with a one-line reason.
+
+    ``resume``: continue a partial result from its last complete frame; ``force``: replace any
+    existing result. A complete result is left alone (status ``up-to-date``). ``progress(done,
+    total)`` after every frame; ``cancel()`` returning True stops after the current frame,
+    leaving a resumable file (status ``cancelled``). ``model``: an already loaded ``Model``
+    (a batch loads it once)."""
+    from sessions.reader import Session
+
+    cfg = config or ReconstructConfig()
+    session_path = Path(session_path)
+    out_path = result_path(session_path, out)
+    summ = ReconstructSummary(str(session_path), str(out_path), 0, "failed")
+    t_start = time.perf_counter()
+    try:
+        s = Session(session_path)
+    except (SessionFormatError, OSError) as e:
+        summ.status, summ.reason = "skipped", first_line(e)
+        return summ
+    with s:
+        try:
+            return _run(s, out_path, cfg, resume, force, progress, cancel, model, summ, t_start)
+        except (SessionFormatError, FileNotFoundError, FileExistsError, ValueError, OSError) as e:
+            summ.status, summ.reason = ("skipped" if isinstance(e, SessionFormatError) else "failed",
+                                        first_line(e))
+            return summ
+        except Exception as e:      # a bug must not stop a batch: report it, keep the others
+            log.debug("reconstructing %s failed", session_path, exc_info=True)
+            summ.status, summ.reason = "failed", f"internal error ({type(e).__name__}): {first_line(e)}"
+            return summ
+
+
+def _existing(out_path: Path, ident: dict, cfg: ReconstructConfig, resume: bool, force: bool,
+              summ: ReconstructSummary) -> str:
+    """What to do with an existing result: 'new', 'resume', or 'stop' (summ filled)."""
+    if not out_path.exists():
+        return "new"
+    if force:
+        return "new"
+    try:
+        r = open_reconstruction(out_path)
+    except SessionFormatError as e:
+        summ.status, summ.reason = "failed", f"{first_line(e)}; use --force to replace it"
+        return "stop"
+    with r:
+        why = identity_mismatch(r.source, ident)
+        if why:
+            summ.status = "skipped"
+            summ.reason = f"{out_path.name} exists and {why}; use --force to replace it"
+            return "stop"
+        stale = identity_mismatch(r.source, ident, strict=True)
+        frames, status = r.frames, r.status
+        try:
+            same = cfg.same_run(ReconstructConfig.from_dict(r.config))
+        except (ValueError, TypeError):
+            same = False
+    if status == "complete":
+        summ.status, summ.frames, summ.total = "up-to-date", frames, frames
+        summ.reason = "already reconstructed" + (f" ({stale})" if stale else "") + \
+            ("" if same else " with other settings") + "; --force to redo"
+        return "stop"
+    if not resume:
+        summ.status = "skipped"
+        summ.reason = (f"a partial result exists ({frames} frames); --resume to continue or "
+                       f"--force to start again")
+        return "stop"
+    if stale or not same:
+        summ.status = "skipped"
+        summ.reason = f"cannot resume: {stale or 'the partial result was made with other settings'}; --force to start again"
+        return "stop"
+    return "resume"
+
+
+def _run(s, out_path: Path, cfg: ReconstructConfig, resume: bool, force: bool, progress, cancel,
+         model: Model | None, summ: ReconstructSummary, t_start: float) -> ReconstructSummary:
+    if s.state == "recording":
+        raise SessionFormatError(f"{s.path} is not finalised (live or interrupted); run "
+                                 f"'capture validate --repair' first")
+    frames = SessionFrames(s, cfg)
+    plan = frames.plan
+    summ.warnings = list(plan.warnings)
+    summ.total = len(plan)
+    if not len(plan):
+        raise SessionFormatError(f"{s.path}: no frames to reconstruct")
+    ident = source_identity(s)
+    what = _existing(out_path, ident, cfg, resume, force, summ)
+    if what == "stop":
+        return summ
+    model = model or load_model(cfg.model, cfg)
+    if cfg.threads:
+        import torch
+        torch.set_num_threads(int(cfg.threads))
+    mode = cfg.refine if plan.has_glove or cfg.refine == "off" else "fixed"
+    if what == "resume":
+        w = ReconstructionWriter.resume(out_path)
+        summ.resumed_from = w.frames
+    else:
+        w = ReconstructionWriter.create(
+            out_path, config=cfg.to_dict(), model=model.info, source=ident, frame=plan.frame,
+            hand_faces=model.hand.faces, n_hand_vertices=model.hand.n_vertices,
+            n_taxels=model.n_taxels, has_forces=plan.has_glove, planned_frames=len(plan),
+            hand_model=getattr(model.tracker.hand, "name", "vitam-hand"), overwrite=True)
+    try:
+        return _track(frames, plan, w, model, cfg, mode, progress, cancel, summ, t_start)
+    finally:
+        w.close()
+
+
+def _track(frames: SessionFrames, plan, w: ReconstructionWriter, model: Model,
+           cfg: ReconstructConfig, mode: str, progress, cancel, summ, t_start) -> ReconstructSummary:
+    tracker = model.tracker
+    tracker.reset()
+    start = w.frames
+    if start:
+        # the tracker carries the previous frame's features: rebuild them from that frame
+        c0 = int(plan.camera_index[start - 1])
+        tracker.step(_input(frames, c0, cfg), frames.forces(int(plan.glove_index[start - 1])))
+        # ... and the IK warm-starts from the previous frame's solution: the stored one (the
+        # warm-up step above started from scratch)
+        if hasattr(tracker, "_pose"):
+            import torch
+            pose, trans = w.stored_net_pose(start - 1)
+            tracker._pose = (torch.as_tensor(pose, dtype=torch.float64)[None],
+                             torch.as_tensor(trans, dtype=torch.float64)[None])
+    n = len(plan)
+    net_ms, ref_ms, wr_ms = [], [], []
+    done = start
+    cancelled = False
+    if progress:
+        progress(done, n)
+    i = start
+    while i < n and not cancelled:
+        preds, forces, idx = [], [], []
+        while i < n and len(preds) < cfg.chunk:
+            ci, gi = int(plan.camera_index[i]), int(plan.glove_index[i])
+            fo = frames.forces(gi)
+            preds.append(tracker.step(_input(frames, ci, cfg), fo))
+            forces.append(fo)
+            idx.append(i)
+            i += 1
+            if cancel is not None and cancel():
+                cancelled = True
+                break
+        results = refine_chunk(model, preds, forces, mode, cfg, frames.layout)
+        recs = [r.record(int(plan.camera_index[k]), int(plan.glove_index[k]),
+                         float(plan.skew_ms[k]), float(plan.timestamp_s[k]))
+                for r, k in zip(results, idx)]
+        wr_ms += w.append(recs)
+        net_ms += [r.net_ms for r in results]
+        ref_ms += [r.refine_ms for r in results]
+        for _ in recs:
+            done += 1
+            if progress:
+                progress(done, n)
+    summ.frames = w.frames
+    m = lambda v: float(np.mean(v)) if v else float("nan")   # noqa: E731
+    summ.net_ms, summ.refine_ms, summ.write_ms = m(net_ms), m(ref_ms), m(wr_ms)
+    summ.seconds = time.perf_counter() - t_start
+    complete = w.frames >= n
+    w.finish({"frames": w.frames, "planned_frames": n, "refine_mode": mode,
+              "net_ms": summ.net_ms, "refine_ms": summ.refine_ms, "write_ms": summ.write_ms,
+              "warnings": summ.warnings, "resumed_from": summ.resumed_from}, complete=complete)
+    summ.status = "done" if complete else "cancelled"
+    if not complete:
+        summ.reason = f"cancelled after {w.frames} of {n} frames (--resume continues)"
+    return summ
+
+
+def _input(frames: SessionFrames, camera_index: int, cfg: ReconstructConfig) -> np.ndarray:
+    p = frames.points(camera_index)
+    if len(p) < cfg.min_points:
+        raise SessionFormatError(f"camera frame {camera_index} has only {len(p)} points in the "
+                                 f"workspace (min_points {cfg.min_points})")
+    return p

@@ -1,0 +1,208 @@
+"""The reconstruction pipeline (recon/reconstruct) on real session files: end to end, refine
+modes, re-runs, identity, cancel + resume, a session recorded through the recorder, and a
+session without glove or extrinsics. The net is a tiny random-init one (tests/helpers): what
+is checked is the pipeline, not what the net learned."""
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+from helpers import recon_data as R
+from recon.reconstruct import ReconstructConfig, Reconstructor, load_model, reconstruct_session
+from sessions.reader import Session
+from sessions.reconstruction import open_reconstruction, result_path
+
+
+@pytest.fixture(scope="module")
+def session(tiny_box_sim):
+    return R.sessions_of(tiny_box_sim)[0]
+
+
+@pytest.fixture(scope="module")
+def model():
+    return R.model()
+
+
+@pytest.fixture(scope="module")
+def tactile(session, model, tmp_path_factory):
+    out = tmp_path_factory.mktemp("tactile")
+    s = reconstruct_session(session, out, R.fast_config(), model=model)
+    return s
+
+
+def test_end_to_end(tactile, session, model):
+    s = tactile
+    assert s.status == "done", s.reason
+    assert s.frames == s.total == R.FRAMES and s.net_ms > 0 and s.refine_ms >= 0
+    with open_reconstruction(s.out) as r, Session(session) as ses:
+        assert r.status == "complete" and r.frames == R.FRAMES
+        assert r.frame == "world"                       # HOT import: metres in HOT's world frame
+        r.check_source(session)
+        assert r.model["sha256"] == model.info["sha256"] and r.config["refine"] == "tactile"
+        assert ReconstructConfig.from_dict(r.config).chunk == 3
+        assert np.array_equal(r.camera_index, np.arange(R.FRAMES))
+        assert np.array_equal(r.glove_index, np.arange(R.FRAMES))
+        nv = model.tracker.hand.n_vertices
+        assert r.hand_faces.shape == tuple(model.tracker.hand.faces.shape)
+        c = np.asarray(ses.f["hot"].attrs["norm_centre_m"])
+        for i in range(r.frames):
+            for refined in (False, True):
+                h = r.hand(i, refined)
+                assert h.vertices.shape == (nv, 3) and h.joints.shape == (21, 3)
+                assert h.pose.shape == (48,) and np.isfinite(h.vertices).all()
+            v, f = r.object_mesh(i)
+            if len(f):
+                assert f.max() < len(v)
+                # the object is where the session's cloud is (metres, not normalised units)
+                assert np.linalg.norm(v.mean(0) - c) < 0.3
+            assert r.contact(i).shape == (model.n_taxels,)
+            assert r.taxel_positions(i).shape == (model.n_taxels, 3)
+            # forces are the session's, per taxel
+            tf = model.tracker.hand.n_taxels
+            assert r.forces(i).shape == (tf,)
+            from drivers.glove_layout import default_layout
+            assert np.allclose(r.forces(i), default_layout().gather(ses.glove.force(i)[None])[0],
+                               atol=1e-6)
+        d = r.diagnostics_table()
+        refined = np.isfinite(d["total"])
+        assert refined.any()
+        assert (d["iterations"][refined] == 8).all()
+        moved = [not np.allclose(r.hand(i).pose, r.hand(i, False).pose)
+                 for i in np.flatnonzero(refined)]
+        assert any(moved)
+
+
+def test_refine_off_keeps_the_network_hand(session, model, tactile, tmp_path):
+    s = reconstruct_session(session, tmp_path, R.fast_config(refine="off"), model=model)
+    assert s.status == "done" and s.frames == 2
+    with open_reconstruction(s.out) as r, open_reconstruction(tactile.out) as t:
+        for i in range(2):
+            assert np.array_equal(r.hand(i).pose, r.hand(i, refined=False).pose)
+            # the same network output as in the tactile run (the net does not depend on --refine)
+            assert np.allclose(r.hand(i, False).pose, t.hand(i, False).pose, atol=1e-6)
+            assert np.allclose(r.object_mesh(i)[0], t.object_mesh(i)[0], atol=1e-6)
+
+
+def test_rerun_is_a_noop_force_redoes_and_identity_is_checked(session, model, tmp_path):
+    cfg = R.fast_config(frames=(0, 1))
+    first = reconstruct_session(session, tmp_path, cfg, model=model)
+    assert first.status == "done"
+    mtime = result_path(session, tmp_path).stat().st_mtime_ns
+    again = reconstruct_session(session, tmp_path, cfg, model=model)
+    assert again.status == "up-to-date" and again.ok and "--force" in again.reason
+    assert result_path(session, tmp_path).stat().st_mtime_ns == mtime
+    redo = reconstruct_session(session, tmp_path, cfg, model=model, force=True)
+    assert redo.status == "done" and redo.frames == 1
+    # a result file of another recording under this session's result name is never attached
+    other = R.points_session(tmp_path / "other.h5")
+    shutil.copy(result_path(session, tmp_path), result_path(other, tmp_path))
+    s = reconstruct_session(other, tmp_path, R.fast_config(), model=model)
+    assert s.status == "skipped" and "another recording" in s.reason
+    with pytest.raises(Exception, match="another recording"):
+        with open_reconstruction(result_path(other, tmp_path)) as r:
+            r.check_source(other)
+
+
+def test_cancel_then_resume_equals_an_uninterrupted_run(session, model, tactile, tmp_path):
+    s = reconstruct_session(session, tmp_path, R.fast_config(), model=model, cancel=lambda: True)
+    assert s.status == "cancelled" and s.frames == 1 and "--resume" in s.reason
+    with open_reconstruction(s.out) as r:
+        assert r.status == "partial" and r.frames == 1
+    no = reconstruct_session(session, tmp_path, R.fast_config(), model=model)
+    assert no.status == "skipped" and "--resume" in no.reason
+    other = reconstruct_session(session, tmp_path, R.fast_config(refine="fixed"), model=model,
+                                resume=True)
+    assert other.status == "skipped" and "other settings" in other.reason
+    s2 = reconstruct_session(session, tmp_path, R.fast_config(), model=model, resume=True)
+    assert s2.status == "done" and s2.resumed_from == 1 and s2.frames == R.FRAMES
+    with open_reconstruction(s2.out) as r, open_reconstruction(tactile.out) as t:
+        assert r.frames == t.frames == R.FRAMES
+        for i in range(R.FRAMES):
+            for refined in (False, True):
+                assert np.allclose(r.hand(i, refined).vertices, t.hand(i, refined).vertices, atol=1e-5)
+            assert np.allclose(r.object_mesh(i)[0], t.object_mesh(i)[0], atol=1e-5)
+
+
+def test_recorded_session_reconstructs(model, tmp_path, tiny_box_sim):
+    """A simulated grasp recorded through the recorder: the virtual glove replays its forces on
+    a pty, a replay camera serves its clouds."""
+    from drivers.hot import HotSequence
+    from drivers.virtual_glove import VirtualGlove
+    from recon.hand.hot_adapter import normalisation
+    from sessions.record import RecordRequest, record_session
+
+    seq = next(tiny_box_sim.glob("*/*/Sequence*/Depth*"))
+    c, sc = normalisation(HotSequence(seq)[0].pointcloud()["pc_ply"])
+    g = VirtualGlove(rate_hz=30.0, pattern=f"hot:{seq}")
+    g.start()
+    try:
+        res = record_session(RecordRequest(out=tmp_path / "rec.h5", glove=g.path,
+                                           camera=f"replay:{seq}", duration_s=1.5,
+                                           replay_rate_hz=10.0, replay_loop=True,
+                                           reconnect=False))
+    finally:
+        g.stop()
+    assert res.error is None, res.error
+    cfg = R.fast_config(frames=(0, 3), hot_normalisation=(tuple(c), float(sc)), max_skew_ms=100)
+    s = reconstruct_session(res.path, tmp_path, cfg, model=model)
+    assert s.status == "done", s.reason
+    assert s.frames >= 2
+    with open_reconstruction(s.out) as r, Session(res.path) as ses:
+        assert r.frame == "world" and r.has_forces
+        assert (r.glove_index >= 0).all() and (np.abs(r.skew_ms) <= 100).all()
+        assert np.array_equal(r.camera_index, ses.pair_indices(100)[0][: r.frames])
+    # without the normalisation the session cannot be put in metres: one clear reason
+    s = reconstruct_session(res.path, tmp_path / "x", R.fast_config(), model=model)
+    assert s.status == "skipped" and "normalised" in s.reason
+
+
+def test_session_without_glove_or_extrinsics(model, tmp_path):
+    p = R.points_session(tmp_path / "nog.h5", frames=2, glove=False)
+    s = reconstruct_session(p, None, R.fast_config(), model=model)
+    assert s.status == "done", s.reason
+    assert any("no glove" in w for w in s.warnings) and any("extrinsics" in w for w in s.warnings)
+    with open_reconstruction(result_path(p)) as r:
+        assert r.frame == "camera" and r.forces(0) is None and not r.has_forces
+        assert (r.glove_index == -1).all() and np.isnan(r.skew_ms).all()
+        assert r.summary["refine_mode"] == "fixed"
+
+
+def test_near_live_reconstructor_matches_the_pipeline_network(session, model, tactile):
+    """Reconstructor.frame: the same network output frame by frame, refined by streaming."""
+    rc = Reconstructor(R.fast_config(), model=model)
+    rc.reset()
+    from recon.reconstruct.frames import SessionFrames
+    with Session(session) as s, open_reconstruction(tactile.out) as t:
+        fr = SessionFrames(s, R.fast_config())
+        for i in range(2):
+            res = rc.frame(fr.points(i), fr.forces(i))
+            assert np.allclose(res.net.pose, t.hand(i, False).pose, atol=1e-6)
+            assert res.refined.vertices.shape == (model.tracker.hand.n_vertices, 3)
+            rec = res.record(i, i, 0.0, 0.0)
+            assert rec.camera_index == i and rec.contact.shape == (model.n_taxels,)
+
+
+def test_missing_or_bad_model(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no such checkpoint"):
+        load_model(tmp_path / "none.safetensors")
+    (tmp_path / "bad.safetensors").write_bytes(b"\0" * 64)
+    with pytest.raises(ValueError):
+        load_model(tmp_path / "bad.safetensors")
+    from recon.net.tracker import SHIPPED
+    if not SHIPPED.is_file():
+        with pytest.raises(FileNotFoundError, match="--model"):
+            load_model(None)
+
+
+def test_config_is_checked():
+    for bad in (dict(refine="x"), dict(chunk=0), dict(frames=(1, "a")), dict(max_skew_ms=0),
+                dict(force_opt={"mode": "off"}), dict(force_opt={"nope": 1}),
+                dict(workspace_world=((0, 0, 0), (0, 1, 1))), dict(hot_normalisation=((0, 0), 1))):
+        with pytest.raises(ValueError):
+            ReconstructConfig(**bad)
+    c = ReconstructConfig(frames=(2, None), force_opt={"iterations": 3})
+    assert ReconstructConfig.from_dict(c.to_dict()) == c
+    import json
+    assert ReconstructConfig.from_dict(json.loads(json.dumps(c.to_dict()))).same_run(c)
