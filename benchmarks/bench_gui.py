@@ -8,7 +8,16 @@ and the recorder's dropped frames per stream (target 0).
 Runs offscreen (2-D fallback of the 3-D view) in this process, then, when xvfb-run is available,
 again under Xvfb with the OpenGL view (Mesa software rendering: slower than any real GPU).
 
-Usage: python benchmarks/bench_gui.py [--quick] [--seconds S] [--no-gl]
+Then the same recording offscreen with **near-live** on (the Reconstruction tab's niced worker
+process following the live file): near-live latency (how far the shown frame is behind live when
+it is drawn, p50/p95 s; target <= 0.5 s), the worker's own latency (capture -> result ready),
+reconstructed frames/s (target >= 5), frames skipped, the worker's CPU share and niceness, view
+refresh rate and the recorder's drops (target 0). The model: ``--model PATH``, else the shipped
+checkpoint, else a randomly initialised net of the shipped CPU preset (NetConfig.cpu(): the
+same compute as the trained one, so the timing holds; the shapes are meaningless).
+
+Usage: python benchmarks/bench_gui.py [--quick] [--seconds S] [--no-gl] [--no-nearlive]
+                                      [--model CKPT]
 """
 from __future__ import annotations
 
@@ -107,6 +116,121 @@ def measure(seconds: float, out_dir: Path, use_gl: bool | None) -> dict:
     return res
 
 
+def nearlive_model(arg: str | None, tmp: Path) -> tuple[str, str]:
+    """(checkpoint, description) for the near-live run."""
+    from recon.net.tracker import SHIPPED
+
+    if arg:
+        return arg, f"{arg}"
+    if SHIPPED.is_file():
+        return str(SHIPPED), f"shipped ({SHIPPED.name})"
+    import torch
+
+    from recon.net.checkpoint import save_checkpoint
+    from recon.net.config import NetConfig
+    from recon.net.model import TrackingNet
+
+    torch.manual_seed(0)
+    path = tmp / "cpu-random.safetensors"
+    save_checkpoint(path, TrackingNet(NetConfig.cpu()).eval(), meta={"note": "bench: random init"})
+    return str(path), "random-init NetConfig.cpu() (no trained checkpoint shipped: timing only)"
+
+
+def _cpu_s(pid: int) -> float:
+    """utime + stime of a process, seconds (Linux /proc)."""
+    stat = Path(f"/proc/{pid}/stat").read_text()
+    f = stat[stat.rindex(")") + 2:].split()
+    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def measure_nearlive(seconds: float, out_dir: Path, model: str, model_desc: str) -> dict:
+    """Recording at full rates (offscreen) with near-live on; see the module doc."""
+    import numpy as np
+    from PySide6 import QtCore
+
+    from capture.gui.app import make_app
+    from capture.gui.main_window import MainWindow
+
+    app = make_app()
+    w = MainWindow(sessions_dir=out_dir, refresh_hz=30.0, use_gl=False)
+    w.resize(1480, 900)
+    w.show()
+    w.tabs.setCurrentWidget(w.recon)
+    w.start_demo("synthetic:30")
+    v = w.recon
+    v.model_path = model
+    v.nearlive_check.setChecked(True)
+
+    def pump(cond, timeout):
+        t_end = time.monotonic() + timeout
+        while not cond() and time.monotonic() < t_end:
+            app.processEvents(QtCore.QEventLoop.ProcessEventsFlag.AllEvents, 20)
+            time.sleep(0.002)
+        return cond()
+
+    if not pump(lambda: w.hub.glove is not None and w.hub.camera is not None, 20):
+        raise SystemExit("devices did not start")
+    w.recording.name.setText("bench-nearlive")
+    w.recording.toggle()
+    if not pump(lambda: w.recording.is_recording, 20):
+        raise SystemExit("recording did not start")
+    if not pump(lambda: v.nearlive_frames >= 3, 120):
+        raise SystemExit(f"near-live showed no frames: {v.latency_label.text()}")
+    pump(lambda: False, 2.0)     # settle
+    v.nearlive_latency_s.clear()
+    done_lat = []
+    v.nearlive.message.connect(lambda kind, p: done_lat.append((p["t_done_ns"] - p["t_frame_ns"]) / 1e9)
+                               if kind == "frame" else None)
+    f0, sk0 = v.nearlive_frames, v.nearlive_skipped
+    w.clock.durations_s.clear()
+    w.clock.ticks.clear()
+    pid = v.nearlive.pid
+    cpu0, t0 = _cpu_s(pid), time.perf_counter()
+    nice = v.nearlive_info.get("nice")
+    pump(lambda: False, seconds)
+    elapsed = time.perf_counter() - t0
+    cpu = _cpu_s(pid) - cpu0
+    lat = np.asarray(v.nearlive_latency_s)
+    frames = v.nearlive_frames - f0
+    ticks = np.asarray(w.clock.ticks)
+    res = {"mode": "near-live (offscreen)", "model": model_desc, "seconds": round(elapsed, 1),
+           "nearlive_latency_s_p50": round(float(np.percentile(lat, 50)), 3) if len(lat) else None,
+           "nearlive_latency_s_p95": round(float(np.percentile(lat, 95)), 3) if len(lat) else None,
+           "worker_latency_s_p50": round(float(np.percentile(done_lat, 50)), 3) if done_lat else None,
+           "worker_latency_s_p95": round(float(np.percentile(done_lat, 95)), 3) if done_lat else None,
+           "recon_fps": round(frames / elapsed, 2), "frames_skipped": v.nearlive_skipped - sk0,
+           "worker_cpu_pct": round(100 * cpu / elapsed, 1), "worker_nice": nice,
+           "refresh_hz": round((len(ticks) - 1) / max(ticks[-1] - ticks[0], 1e-9), 1) if len(ticks) > 1 else 0.0}
+    w.recording.toggle()
+    pump(lambda: not w.recording.is_recording and not w.recording._busy, 30)
+    st = w.recording.last_status
+    res["recorder_dropped"] = {n: s.dropped for n, s in st.streams.items()} if st else None
+    res["recorded_frames"] = {n: s.frames for n, s in st.streams.items()} if st else None
+    res["recorded_rates"] = {n: round(s.rate_hz, 1) for n, s in st.streams.items()} if st else None
+    res["recorder_lost"] = {n: {c: k for c, k in s.lost.items() if k}
+                            for n, s in st.streams.items()} if st else None
+    w.close()
+    return res
+
+
+def show_nearlive(res: dict) -> None:
+    print(f"mode: {res['mode']}   ({res['seconds']} s, recording glove + camera; model {res['model']})")
+    p50, p95 = res["nearlive_latency_s_p50"], res["nearlive_latency_s_p95"]
+    ok = "ok" if p95 is not None and p95 <= 0.5 else "ABOVE TARGET"
+    print(f"  near-live latency     p50 {p50} s, p95 {p95} s behind live when drawn   (target <= 0.5 s: {ok})")
+    print(f"  worker latency        p50 {res['worker_latency_s_p50']} s, p95 {res['worker_latency_s_p95']} s "
+          f"(camera frame -> result ready)")
+    ok = "ok" if res["recon_fps"] >= 5 else "BELOW TARGET"
+    print(f"  reconstructed         {res['recon_fps']} frames/s   (target >= 5: {ok}); "
+          f"{res['frames_skipped']} newer frames skipped")
+    print(f"  worker                nice {res['worker_nice']}, {res['worker_cpu_pct']} % of one core")
+    print(f"  view refresh          {res['refresh_hz']} Hz")
+    drops = res["recorder_dropped"]
+    ok = "ok" if drops is not None and not any(drops.values()) else "DROPS"
+    print(f"  recorder dropped      {drops}   (target 0: {ok}); causes {res.get('recorder_lost')}; "
+          f"written {res['recorded_frames']}, rates {res['recorded_rates']}")
+
+
 def show(res: dict) -> None:
     print(f"mode: {res['mode']}   ({res['seconds']} s, glove {res['glove_hz']} Hz, "
           f"camera {res['camera_fps']} fps, recording)")
@@ -128,31 +252,43 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--seconds", type=float)
     ap.add_argument("--no-gl", action="store_true", help="skip the Xvfb/OpenGL run")
-    ap.add_argument("--child", choices=("offscreen", "gl"), help=argparse.SUPPRESS)
+    ap.add_argument("--no-nearlive", action="store_true", help="skip the near-live run")
+    ap.add_argument("--only-nearlive", action="store_true", help="only the near-live run")
+    ap.add_argument("--model", metavar="CKPT", help="near-live checkpoint (default: shipped, "
+                                                    "else a random-init CPU-preset net)")
+    ap.add_argument("--child", choices=("offscreen", "gl", "nearlive"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     seconds = args.seconds or (5.0 if args.quick else 20.0)
     if args.child:
         with tempfile.TemporaryDirectory() as d:
-            res = measure(seconds, Path(d), use_gl=None if args.child == "gl" else False)
+            if args.child == "nearlive":
+                model, desc = nearlive_model(args.model, Path(d))
+                res = measure_nearlive(seconds, Path(d), model, desc)
+            else:
+                res = measure(seconds, Path(d), use_gl=None if args.child == "gl" else False)
         print("RESULT " + json.dumps(res))
         return 0
-    runs = [("offscreen", {"QT_QPA_PLATFORM": "offscreen"}, [])]
-    if not args.no_gl:
+    runs = [] if args.only_nearlive else [("offscreen", {"QT_QPA_PLATFORM": "offscreen"}, [])]
+    if not args.no_gl and not args.only_nearlive:
         if shutil.which("xvfb-run"):
             runs.append(("gl", {}, ["xvfb-run", "-a", "-s", "-screen 0 1920x1080x24"]))
         else:
             print("(xvfb-run not found: OpenGL run skipped)")
+    if not args.no_nearlive:
+        runs.append(("nearlive", {"QT_QPA_PLATFORM": "offscreen"}, []))
     for name, extra_env, prefix in runs:
         env = dict(os.environ, **extra_env)
         if name == "gl":
             env.pop("QT_QPA_PLATFORM", None)
         cmd = prefix + [sys.executable, __file__, "--child", name, "--seconds", str(seconds)]
-        p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=seconds + 120)
+        if name == "nearlive" and args.model:
+            cmd += ["--model", args.model]
+        p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=seconds + 300)
         line = next((ln for ln in p.stdout.splitlines() if ln.startswith("RESULT ")), None)
         if p.returncode or line is None:
             print(f"{name} run failed (rc={p.returncode}): {p.stderr.strip().splitlines()[-1:] }")
             continue
-        show(json.loads(line[7:]))
+        (show_nearlive if name == "nearlive" else show)(json.loads(line[7:]))
     return 0
 
 

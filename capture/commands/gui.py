@@ -17,6 +17,8 @@ examples:
   capture gui --demo                            virtual glove + synthetic depth camera
   capture gui --glove emulated --camera replay:recordings/S.h5
   capture gui --demo --screenshot gui.png --after 3   save the window and exit
+  capture gui --tab reconstruction --model net.safetensors   reconstructions of recorded sessions
+  capture gui --demo --tab reconstruction --screenshot recon.png --after 2
 """
 
 
@@ -28,6 +30,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(works without a display: Qt's offscreen platform)")
     p.add_argument("--after", type=number(min=0, max=3600, unit="s"), default=2.0, metavar="S",
                    help="seconds of live data before the screenshot (default 2)")
+    p.add_argument("--tab", choices=("views", "sessions", "reconstruction", "calibration"),
+                   default="views",
+                   help="tab to show at start (default views); with --demo the reconstruction "
+                        "tab reconstructs a short simulated grasp, and --after counts from its "
+                        "first reconstructed frame")
+    p.add_argument("--open", metavar="SESSION", dest="open_path",
+                   help="show this session's reconstruction (S.h5 or S.recon.h5) in the "
+                        "reconstruction tab at start (implies --tab reconstruction)")
+    p.add_argument("--model", metavar="CKPT",
+                   help="tracking-net checkpoint (.safetensors) for reconstructions started in "
+                        "the app (default: the shipped one)")
     p.add_argument("--sessions", metavar="DIR",
                    help="session folder for recording and the browser (default ./recordings)")
     from drivers.sources import SOURCES
@@ -55,9 +68,31 @@ def run(args) -> int:
     if args.camera:
         oak_settings_for(args.camera, overrides)
     OakConfig(**overrides)                     # bad combinations: one line, before Qt starts
+    from pathlib import Path
+
+    if args.model and not Path(args.model).is_file():
+        raise CommandError(f"--model {args.model}: no such checkpoint file")
+    if args.open_path:
+        if not Path(args.open_path).is_file():
+            raise CommandError(f"--open {args.open_path}: no such file")
+        if args.tab == "views":
+            args.tab = "reconstruction"
+    from PySide6 import QtCore
+
+    # One OpenGL share group for every 3-D view (see capture.gui.recon_scene.make_shared_gl_view);
+    # it must be set before the application object exists.
+    QtCore.QCoreApplication.setAttribute(QtCore.Qt.ApplicationAttribute.AA_ShareOpenGLContexts)
     from capture.gui.app import NoDisplayError, run_app
 
     try:
+        if args.tab != "views" or args.model or args.open_path:
+            from capture.gui.recon_demo import run_app_on_tab
+
+            return run_app_on_tab(tab=args.tab, demo=args.demo, screenshot=args.screenshot,
+                                  after=args.after, sessions_dir=args.sessions, glove=args.glove,
+                                  camera=args.camera, refresh_hz=args.fps,
+                                  oak_settings=overrides, model=args.model,
+                                  open_path=args.open_path)
         return run_app(demo=args.demo, screenshot=args.screenshot, after=args.after,
                        sessions_dir=args.sessions, glove=args.glove, camera=args.camera,
                        refresh_hz=args.fps, oak_settings=overrides)

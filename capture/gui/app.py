@@ -49,6 +49,11 @@ def make_app(argv: list[str] | None = None):
 
     app = QtWidgets.QApplication.instance()
     if app is None:
+        # one OpenGL share group for every 3-D view: pyqtgraph caches shader programs per item
+        # class, so unshared contexts would draw with each other's program ids
+        from PySide6 import QtCore
+
+        QtCore.QCoreApplication.setAttribute(QtCore.Qt.ApplicationAttribute.AA_ShareOpenGLContexts)
         app = QtWidgets.QApplication(list(argv or [sys.argv[0]]))
     app.setApplicationName("ViTaM capture")
     app.setStyle("Fusion")

@@ -1,5 +1,6 @@
 """The main window: devices and recording on the left, the views in the middle (live or
-playback), session browser and calibration as tabs, device/recording state in the status bar.
+playback), session browser, reconstruction (``recon_view``) and calibration as tabs,
+device/recording state in the status bar.
 
 One ``RefreshClock`` (30 Hz by default) pulls a ``ViewFrame`` from the current source (live
 devices or the playback position) and hands it to the views; nothing redraws per incoming frame.
@@ -15,6 +16,7 @@ from drivers.glove_convert import GloveCalibration, default_calibration
 from .calibration_tab import CalibrationTab
 from .cloud_view import CloudView
 from .devices_panel import DeviceHub, DevicesPanel
+from .recon_view import ReconView
 from .recording_panel import RecordingPanel
 from .session_browser import PlaybackBar, SessionBrowser
 from .tactile_view import TactileView
@@ -66,9 +68,16 @@ class MainWindow(QtWidgets.QMainWindow):
         self.calib_tab = CalibrationTab(self)
         self.calib_tab.calibration_changed.connect(self.set_calibration)
 
+        self.recon = ReconView(use_gl=use_gl)
+        self.recon.error.connect(self.show_error)
+        self.browser.reconstruct_requested.connect(self.reconstruct_sessions)
+        self.browser.open_reconstruction_requested.connect(self.open_reconstruction)
+        self.recon.batch_finished.connect(lambda results: self.browser.refresh())
+
         self.tabs = QtWidgets.QTabWidget()
         self.tabs.addTab(views, "Views")
         self.tabs.addTab(self.browser, "Sessions")
+        self.tabs.addTab(self.recon, "Reconstruction")
         self.tabs.addTab(self.calib_tab, "Calibration")
         self.tabs.currentChanged.connect(self._tab_changed)
         self.setCentralWidget(self.tabs)
@@ -78,6 +87,9 @@ class MainWindow(QtWidgets.QMainWindow):
         self.recording = RecordingPanel(self)
         self.recording.error.connect(self.show_error)
         self.recording.stopped.connect(lambda path: self.browser.refresh())
+        # Near-live follows the file being written (the recorder's .partial, SWMR).
+        self.recording.started.connect(self._recording_started)
+        self.recording.stopped.connect(lambda path: self.recon.nearlive_stop())
         left = QtWidgets.QWidget()
         ll = QtWidgets.QVBoxLayout(left)
         ll.setContentsMargins(0, 0, 0, 0)
@@ -188,6 +200,21 @@ class MainWindow(QtWidgets.QMainWindow):
         self.playback.setVisible(False)
         self.banner.setVisible(False)
 
+    def reconstruct_sessions(self, paths: list) -> None:
+        """Reconstruct sessions in the background worker; the Reconstruction tab follows."""
+        if self.recon.run_batch(list(paths)) is not None:
+            self.tabs.setCurrentWidget(self.recon)
+
+    def open_reconstruction(self, path: str) -> None:
+        """Show a session's reconstruction (a session or a .recon.h5) in its tab."""
+        self.recon.open(path, on_done=lambda data: self.tabs.setCurrentWidget(self.recon))
+
+    def _recording_started(self, final_path: str) -> None:
+        rec = self.recording.recorder
+        if rec is None or not self.recon.nearlive_check.isChecked():
+            return
+        self.recon.nearlive_start(rec.status().path)
+
     def set_calibration(self, calib: GloveCalibration) -> None:
         self.calibration = calib
         if self.source is self.live_source:
@@ -215,8 +242,10 @@ class MainWindow(QtWidgets.QMainWindow):
         """The window as a pixmap, the 3-D view's GL framebuffer painted in (QWidget.grab does
         not capture the embedded GL window)."""
         pix = self.grab()
-        gl = self.cloud.grab_gl()
-        if gl is not None:
+        gls = [self.cloud.grab_gl()] + self.recon.grab_gl()
+        for gl in gls:
+            if gl is None:
+                continue
             img, widget = gl
             if widget.isVisible() and not img.isNull():
                 top_left = widget.mapTo(self, QtCore.QPoint(0, 0))
@@ -239,6 +268,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.clock.stop()
         self.status_timer.stop()
         self.recording.shutdown()
+        self.recon.shutdown()
         self.playback.close_source()
         self.hub.close()
         self.devices.shutdown()

@@ -36,7 +36,8 @@ def list_sessions(folder: str | Path) -> list[dict]:
     folder = Path(folder)
     if not folder.is_dir():
         return []
-    files = sorted({p for g in SESSION_GLOBS for p in folder.glob(g)},
+    files = sorted({p for g in SESSION_GLOBS for p in folder.glob(g)
+                    if not p.name.endswith(RECON_SUFFIXES)},
                    key=lambda p: p.stat().st_mtime, reverse=True)
     out = []
     for p in files:
@@ -45,8 +46,28 @@ def list_sessions(folder: str | Path) -> list[dict]:
                 d = s.summary()
         except Exception as e:
             d = {"path": str(p), "error": first_line(e)}
+        d["reconstruction"] = reconstruction_state(p)
         out.append(d)
     return out
+
+
+RECON_SUFFIXES = (".recon.h5", ".recon.h5.tmp")
+"""Reconstruction results (sessions.reconstruction) beside the sessions: not sessions."""
+
+
+def reconstruction_state(session_path: str | Path) -> str:
+    """"-" (none), "complete (N)", "partial (N)" or "unreadable" for ``S.recon.h5`` beside a
+    session."""
+    from sessions.reconstruction import open_reconstruction, result_path
+
+    rp = result_path(session_path)
+    if not rp.exists():
+        return "-"
+    try:
+        with open_reconstruction(rp) as r:
+            return f"{r.status} ({r.frames})"
+    except Exception:
+        return "unreadable"
 
 
 class PlaybackSource(FrameSource):
@@ -172,9 +193,50 @@ def ground_truth_meshes(session) -> MeshFn | None:
     return meshes
 
 
-MESH_SOURCES: tuple[Callable[[object], MeshFn | None], ...] = (ground_truth_meshes,)
+def reconstruction_meshes(session) -> MeshFn | None:
+    """Meshes of the session's reconstruction (``S.recon.h5`` beside it, checked to belong to
+    this recording): the refined hand and the object of the result frame made from each camera
+    frame, in the camera frame. None without a result; camera frames it did not reconstruct
+    draw no reconstruction."""
+    from sessions.reconstruction import open_reconstruction, result_path
+
+    from .recon_jobs import apply, display_transform_for
+
+    rp = result_path(session.path)
+    if not rp.exists():
+        return None
+    try:
+        r = open_reconstruction(rp)
+    except Exception:
+        return None
+    try:
+        r.check_source(session.path)
+        T = display_transform_for(session, r.frame)
+        index = {int(c): i for i, c in enumerate(r.camera_index)}
+        faces = np.asarray(r.hand_faces, np.int32)
+    except Exception:
+        r.close()
+        return None
+
+    def meshes(ci: int) -> dict:
+        i = index.get(int(ci))
+        if i is None:
+            return {}
+        out = {"hand": (apply(T, r.hand(i).vertices), faces)}
+        v, f = r.object_mesh(i)
+        if len(v) and len(f):
+            out["object"] = (apply(T, v), np.asarray(f, np.int32))
+        return out
+
+    meshes.result = r          # kept open while the playback uses it
+    return meshes
+
+
+MESH_SOURCES: tuple[Callable[[object], MeshFn | None], ...] = (reconstruction_meshes,
+                                                               ground_truth_meshes)
 """Where playback finds meshes, in order of preference: each takes an open session and returns
-a ``MeshFn`` or None. Reconstruction results (a later issue) add their source in front."""
+a ``MeshFn`` or None (per mesh name the first source that has it wins: a reconstruction's hand
+and object before the ground truth's)."""
 
 
 def session_meshes(session) -> MeshFn | None:
@@ -333,8 +395,10 @@ class SessionBrowser(QtWidgets.QWidget):
 
     open_requested = QtCore.Signal(str)
     error = QtCore.Signal(str, str)
+    reconstruct_requested = QtCore.Signal(list)
+    open_reconstruction_requested = QtCore.Signal(str)
     COLUMNS = ("Session", "State", "Duration", "Glove", "Camera", "Subject", "Object", "Task",
-               "Size", "Created (UTC)")
+               "Size", "Created (UTC)", "Reconstruction")
 
     def __init__(self, folder: str | Path) -> None:
         super().__init__()
@@ -353,6 +417,13 @@ class SessionBrowser(QtWidgets.QWidget):
         self.table.setRootIsDecorated(False)
         self.table.setAlternatingRowColors(True)
         self.table.setSortingEnabled(False)
+        self.table.setSelectionMode(QtWidgets.QAbstractItemView.SelectionMode.ExtendedSelection)
+        self.reconstruct_button = QtWidgets.QPushButton("Reconstruct")
+        self.reconstruct_button.setToolTip("Reconstruct the selected session(s) in a background "
+                                           "process (the Reconstruction tab shows the progress)")
+        self.reconstruct_button.clicked.connect(self._reconstruct_selected)
+        self.open_recon_button = QtWidgets.QPushButton("Open reconstruction")
+        self.open_recon_button.clicked.connect(self._open_recon_selected)
         self.table.itemDoubleClicked.connect(lambda item, col: self._open_item(item))
         self.table.currentItemChanged.connect(self._show_details)
         self.details = QtWidgets.QPlainTextEdit()
@@ -367,6 +438,8 @@ class SessionBrowser(QtWidgets.QWidget):
         bottom = QtWidgets.QHBoxLayout()
         bottom.addWidget(self.status, 1)
         bottom.addWidget(self.open_file_button)
+        bottom.addWidget(self.reconstruct_button)
+        bottom.addWidget(self.open_recon_button)
         bottom.addWidget(self.open_button)
         lay = QtWidgets.QVBoxLayout(self)
         lay.addLayout(top)
@@ -402,7 +475,8 @@ class SessionBrowser(QtWidgets.QWidget):
         for d in summaries:
             p = Path(d["path"])
             if "error" in d:
-                item = QtWidgets.QTreeWidgetItem([p.name, "unreadable", "", "", "", "", "", "", "", ""])
+                item = QtWidgets.QTreeWidgetItem([p.name, "unreadable", "", "", "", "", "", "", "", "",
+                                                  d.get("reconstruction", "")])
                 item.setToolTip(0, d["error"])
                 item.setForeground(1, QtCore.Qt.GlobalColor.red)
             else:
@@ -414,7 +488,8 @@ class SessionBrowser(QtWidgets.QWidget):
                     p.name, d.get("state", ""), f"{d.get('duration_s', 0.0):.1f} s",
                     str(g.get("frames", "-")) if g else "-", cam, str(meta.get("subject", "")),
                     str(meta.get("object", "")), str(meta.get("task", "")),
-                    f"{d.get('file_bytes', 0) / 1e6:.1f} MB", str(d.get("created_utc", ""))[:19]])
+                    f"{d.get('file_bytes', 0) / 1e6:.1f} MB", str(d.get("created_utc", ""))[:19],
+                    d.get("reconstruction", "")])
             item.setData(0, QtCore.Qt.ItemDataRole.UserRole, d)
             self.table.addTopLevelItem(item)
         for i in range(len(self.COLUMNS)):
@@ -439,3 +514,28 @@ class SessionBrowser(QtWidgets.QWidget):
             self.error.emit("Sessions", "Select a session in the list first.")
             return
         self._open_item(item)
+
+    def selected_paths(self) -> list[str]:
+        """Paths of the selected readable sessions, in list order."""
+        out = []
+        for i in range(self.table.topLevelItemCount()):
+            item = self.table.topLevelItem(i)
+            d = item.data(0, QtCore.Qt.ItemDataRole.UserRole) or {}
+            if item.isSelected() and d.get("path") and "error" not in d:
+                out.append(d["path"])
+        return out
+
+    def _reconstruct_selected(self) -> None:
+        paths = self.selected_paths()
+        if not paths:
+            self.error.emit("Sessions", "Select one or more readable sessions to reconstruct.")
+            return
+        self.reconstruct_requested.emit(paths)
+
+    def _open_recon_selected(self) -> None:
+        item = self.table.currentItem()
+        d = {} if item is None else (item.data(0, QtCore.Qt.ItemDataRole.UserRole) or {})
+        if not d.get("path"):
+            self.error.emit("Sessions", "Select a session in the list first.")
+            return
+        self.open_reconstruction_requested.emit(d["path"])
