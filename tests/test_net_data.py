@@ -64,3 +64,31 @@ def test_a_few_training_steps_reduce_the_loss(sim):
         opt.step()
         hist.append(lt.total.item())
     assert hist[-1] < hist[0]
+
+
+def test_augmented_samples_are_one_similarity_of_the_frame_and_seeded(sim):
+    """Rotation about +z and scale: the targets move with the clouds (the SDF at the augmented
+    queries is that of the transformed ground-truth mesh); a sample is a function of (seed,
+    epoch, index)."""
+    from recon.geometry import MeshQuery
+    from recon.net.data import Augment
+    cfg = NetConfig.tiny()
+    ds = HotPairs(sim, None, cfg, augment=Augment())
+    a = ds.draw(1, 3)
+    assert np.array_equal(a["cur"], ds.draw(1, 3)["cur"])
+    assert not np.array_equal(a["cur"], ds.draw(1, 4)["cur"])
+    i, t = ds.index[1]
+    J0 = ds._bank(i, t).joints.astype(np.float64)
+    J1 = a["joints"].astype(np.float64)
+    c0, c1 = J0.mean(0), J1.mean(0)
+    s = np.linalg.norm(J1 - c1) / np.linalg.norm(J0 - c0)
+    U, _, Vt = np.linalg.svd((J1 - c1).T @ (J0 - c0))
+    R = U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
+    assert 0.9 - 1e-6 <= s <= 1.1 + 1e-6 and abs(R[2, 2] - 1) < 1e-5       # about the vertical
+    assert np.abs(s * (J0 - c0) @ R.T + c1 - J1).max() < 1e-5
+    seq = ds.seqs[i]
+    v = s * (seq.obj_vertices[t] - c0) @ R.T + c1
+    ref = MeshQuery(v, seq.faces).signed_distance(a["queries"].astype(np.float64))
+    assert np.abs(ref - a["sdf"]).max() < 2e-5
+    assert (a["forces"] >= 0).all() and not np.array_equal(a["forces"], ds[1]["forces"])
+    assert np.array_equal(ds[1]["cur"], ds[1]["cur"])              # un-augmented: fixed

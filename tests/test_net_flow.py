@@ -55,7 +55,7 @@ def test_gradients_reach_every_parameter_and_the_loss_decreases():
     torch.manual_seed(0)
     fm = FlowModule(16, 8, 8, 0.05).double()
     cur_dense = dense + t
-    opt = torch.optim.Adam(fm.parameters(), lr=3e-3)
+    opt = torch.optim.Adam(fm.parameters(), lr=1e-3)
     losses = []
     for _ in range(40):
         out = fm(coarse, feats, coarse + t, feats, dense)

@@ -66,3 +66,22 @@ def test_a_mesh_cut_by_the_grid_edge_is_closed():
     assert (counts == 2).all()                  # every edge shared by two faces: closed
     a, b, d = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
     assert np.einsum("ij,ij->i", a, np.cross(b, d)).sum() / 6 > 0
+
+
+def test_the_banded_grid_equals_the_full_grid_near_the_surface():
+    """Coarse-to-fine decoding (the tracker's mesh path) gives the full grid's values wherever
+    marching cubes looks, and the same mesh, for a decoder whose SDF is a sphere's."""
+    torch.manual_seed(0)
+    dec = ObjectDecoder(8, 8, 0.15, unet_depth=1, hidden=8, layers=2)
+    c = torch.tensor([0.01, -0.02, 0.015])
+    dec.query = lambda planes, q: (q - c).norm(dim=-1) - 0.05     # analytic stand-in SDF
+    planes = torch.zeros(1, 3, 8, 8, 8)
+    full, b = dec.sdf_grid(planes, 33)
+    band, b2 = dec.sdf_grid_banded(planes, 33)
+    assert band.shape == full.shape and np.allclose(b[0], b2[0])
+    near = full.abs() < 0.02
+    assert near.sum() > 100 and torch.allclose(band[near], full[near], atol=1e-6)
+    assert ((band < 0) == (full < 0)).all()                 # the sign everywhere
+    vf, ff = extract_mesh(full[0], b)
+    vb, fb = extract_mesh(band[0], b2)
+    assert len(ff) == len(fb) and np.allclose(vf, vb, atol=1e-6)

@@ -61,3 +61,36 @@ def test_tracker_steps_with_and_without_a_glove():
     assert not a.contact.any()
     tr.reset()
     assert tr._prev is None
+
+
+def test_sample_points_covers_the_cloud_evenly_and_is_deterministic():
+    rng = np.random.default_rng(2)
+    # a dense blob and a sparse plate: voxel sampling must not spend every point on the blob
+    blob = rng.normal([0, 0, 0.5], 0.005, (20000, 3))
+    plate = np.c_[rng.uniform(-0.1, 0.1, (2000, 2)), np.full(2000, 0.45)]
+    cloud = np.concatenate([blob, plate])
+    s = sample_points(cloud, 256)
+    assert s.shape == (256, 3) and np.array_equal(s, sample_points(cloud, 256))
+    on_plate = np.abs(s[:, 2] - 0.45) < 1e-6
+    # a random subset gives ~9 %; the voxel grid takes nearly every plate point of the random
+    # pool of 3 x 256 (~70 of them), i.e. > 25 %
+    assert on_plate.mean() > 0.25
+    # every sampled point is a point of the cloud
+    from scipy.spatial import cKDTree
+    assert cKDTree(cloud).query(s)[0].max() < 1e-6
+
+
+def test_ik_warm_start_tracks_a_moving_hand_with_few_iterations():
+    from recon.hand import load as load_hand
+    from recon.net.ik import solve
+    hand = load_hand()
+    rng = np.random.default_rng(3)
+    pose = torch.as_tensor(rng.normal(0, 0.15, (1, 48)))
+    trans = torch.tensor([[0.0, 0.05, 0.4]], dtype=torch.float64)
+    target = hand.forward(pose.to(hand.dtype), trans.to(hand.dtype), with_mesh=False).joints
+    first = solve(hand, target, iterations=30)
+    moved = pose + torch.as_tensor(rng.normal(0, 0.03, (1, 48)))
+    t2 = hand.forward(moved.to(hand.dtype), (trans + 0.003).to(hand.dtype), with_mesh=False).joints
+    before = float((first.joints - t2).norm(dim=-1).mean())
+    warm = solve(hand, t2, iterations=5, init=(first.pose, first.trans))
+    assert float(warm.error) < 3e-3 and float(warm.error) < 0.5 * before

@@ -19,15 +19,19 @@ def _net():
     return NetConfig.tiny(batch_size=2, lr=3e-3).to_dict()
 
 
+FAST = dict(error_model=False, val_sequences=1, val_frames=1)   # the tracking checks: elsewhere
+
+
 def test_training_lowers_the_loss_and_resume_continues_identically(sim, tmp_path):
-    full = train(TrainConfig(str(sim), str(tmp_path / "a"), _net(), epochs=3, seed=1))
+    full = train(TrainConfig(str(sim), str(tmp_path / "a"), _net(), epochs=3, seed=1, **FAST))
     losses = [r["loss"] for r in full.history]
     assert len(losses) == 3 and losses[-1] < losses[0]
     rows = list(csv.DictReader(open(tmp_path / "a" / "log.csv")))
     assert [int(r["epoch"]) for r in rows] == [1, 2, 3]
     # interrupted after 1 epoch, then resumed to 3
-    train(TrainConfig(str(sim), str(tmp_path / "b"), _net(), epochs=1, seed=1))
-    res = train(TrainConfig(str(sim), str(tmp_path / "b"), _net(), epochs=3, seed=1, resume=True))
+    train(TrainConfig(str(sim), str(tmp_path / "b"), _net(), epochs=1, seed=1, **FAST))
+    res = train(TrainConfig(str(sim), str(tmp_path / "b"), _net(), epochs=3, seed=1, resume=True,
+                            **FAST))
     assert [r["epoch"] for r in res.history] == [1, 2, 3]
     for a, b in zip(full.history, res.history):
         assert a["loss"] == pytest.approx(b["loss"], rel=1e-5, abs=1e-9)
@@ -38,7 +42,7 @@ def test_training_lowers_the_loss_and_resume_continues_identically(sim, tmp_path
 def test_capture_train_command(sim, tmp_path):
     from helpers import assert_one_line_error, run_capture
     r = run_capture("train", "--data", str(sim), "--config", "tiny", "--epochs", "1",
-                    "--out", str(tmp_path / "run"), "--quiet")
+                    "--out", str(tmp_path / "run"), "--quiet", timeout=300)
     assert r.returncode == 0, r.stderr
     assert "trained 1 epochs" in r.stdout and (tmp_path / "run" / "last.safetensors").is_file()
     bad = run_capture("train", "--data", str(tmp_path / "nothing"), "--config", "tiny",

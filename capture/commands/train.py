@@ -9,19 +9,30 @@ NAME = "train"
 HELP = "train the visual-tactile tracking net (recon.net) on HOT-layout data"
 DESCRIPTION = """\
 Train the tracking net on the train split (ROOT/*/train.lst) of a HOT-layout directory, e.g.
-the output of `capture simulate`; validate on the val split after every epoch. Writes
-OUT/log.csv and OUT/last.safetensors (safetensors + JSON config, never pickle) every epoch;
---resume continues from OUT/last.safetensors after an interruption. Seeded and deterministic
-on the CPU.
+the output of `capture simulate`; validate on the val split after every epoch. With
+--val-data, every sequence of the --data roots is trained on and every sequence of the
+--val-data root is the validation set (a simulation with its own seed). Augmentation (rotation
+about the vertical, scale, depth noise, point dropout, tactile noise) unless --no-augment.
+Writes OUT/log.csv, OUT/tb (TensorBoard, when installed) and OUT/last.safetensors
+(safetensors + JSON config, never pickle) every epoch; --resume continues from
+OUT/last.safetensors after an interruption. After the last epoch the net's error model on the
+validation set is stored in the checkpoint. Seeded and deterministic on the CPU.
 
 examples:
   capture train --data data/hot-sim --config cpu --epochs 20 --out runs/cpu
   capture train --data data/hot-sim --config cpu --epochs 20 --out runs/cpu --resume
+  capture train --data sim-a --data sim-b --val-data sim-val --config cpu --threads 1
 """
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", required=True, help="HOT-layout root with train/val .lst files")
+    p.add_argument("--data", required=True, action="append",
+                   help="HOT-layout root with train/val .lst files (repeat for several roots)")
+    p.add_argument("--val-data", default=None,
+                   help="validate on every sequence of this root; train on every sequence of --data")
+    p.add_argument("--no-augment", action="store_true", help="no training augmentation")
+    p.add_argument("--val-every", type=integer(min=1), default=1,
+                   help="tracking validation (IoU, CD, MPJPE) every N epochs (default 1)")
     p.add_argument("--config", choices=("cpu", "paper", "tiny"), default="cpu",
                    help="net configuration (default cpu; paper needs a GPU)")
     p.add_argument("--epochs", type=integer(min=1), default=10, help="epochs (default 10)")
@@ -40,9 +51,11 @@ def run(args: argparse.Namespace) -> int:
     from recon.net.train import TrainConfig, train
 
     try:
-        cfg = TrainConfig(data=args.data, out=args.out, net=args.config, epochs=args.epochs,
+        data = args.data[0] if len(args.data) == 1 else list(args.data)
+        cfg = TrainConfig(data=data, out=args.out, net=args.config, epochs=args.epochs,
                           seed=args.seed, resume=args.resume, max_sequences=args.max_sequences,
-                          threads=args.threads)
+                          threads=args.threads, val_data=args.val_data,
+                          augment=None if args.no_augment else {}, val_every=args.val_every)
     except ValueError as e:
         raise CommandError(str(e)) from None
     from tqdm import tqdm
@@ -66,7 +79,8 @@ def run(args: argparse.Namespace) -> int:
         if bar is not None:
             bar.close()
     last = res.history[-1] if res.history else {}
-    extra = "".join(f", {k} {last[k]:.2f}" for k in ("val_kp_mm", "val_sdf_mm") if k in last)
+    extra = "".join(f", {k} {last[k]:.2f}" for k in ("val_kp_mm", "val_sdf_mm", "val_iou_pct",
+                                                      "val_cd_mm", "val_mpjpe_mm") if k in last)
     print(f"trained {len(res.history)} epochs; last loss {last.get('loss', float('nan')):.4g}"
           f"{extra}; checkpoint {res.checkpoint}")
     return 0

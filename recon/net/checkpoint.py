@@ -61,3 +61,19 @@ def load_checkpoint(path):
     net.eval()
     extra = {k[6:]: v for k, v in tensors.items() if k.startswith("extra.")}
     return net, head["meta"], extra
+
+
+def read_error_model(path=None) -> dict | None:
+    """The net's error model (``recon.net.error_model``: format "vitam-prior") stored in the
+    metadata of the checkpoint at ``path`` (None: the shipped checkpoint), or None when the
+    checkpoint has none or, for ``path=None``, when no checkpoint is shipped. Reads the JSON
+    header only (no tensors, no code)."""
+    from .error_model import check
+    from .tracker import SHIPPED
+    p = Path(path) if path is not None else SHIPPED
+    if path is None and not p.is_file():
+        return None
+    if not p.is_file():
+        raise FileNotFoundError(f"no tracking-net checkpoint at {p}")
+    em = read_header(p)["meta"].get("error_model")
+    return None if em is None else check(em)

@@ -77,13 +77,34 @@ class NetConfig:
     """M: SDF sample positions per frame during training (paper: 2048)."""
     contact_lc: float = 0.003
     """l_c (m): SDF samples within this distance of an active taxel are 'in contact'."""
-    contact_threshold: float = 0.05
-    """Force (N) above which a taxel counts as active."""
+    contact_threshold: float = 1e-4
+    """Calibrated force (HOT units, pressure / 17 MPa: the real sample's readings are 0 ..
+    ~0.012) above which a taxel counts as active."""
+    force_scale: float = 100.0
+    """The 22 region forces M_j (HOT units) are multiplied by this before the tactile MLP, so
+    that its input is of order 0.1 - 1."""
+    plane_dim: int = 0
+    """Channels of the tri-plane features and U-Net (F_v is projected to it); 0 = feat_dim."""
+    sample_pool: int = 3
+    """Input sampling (``tracker.sample_points``): a random subset of ``sample_pool`` x N points
+    of the cloud, then a voxel grid with one point per voxel down to N (exact farthest-point
+    sampling, a loop of N steps, cost tens of ms)."""
+    mesh_resolution: int = 0
+    """Grid points per axis of the SDF grid marching cubes runs on at inference; 0 = grid + 1."""
     ik_iterations: int = 30
     """Gauss-Newton / Adam iterations of the inverse kinematics after the analytic start."""
     tactile: bool = True
     """Feed the tactile array (22 region forces M_j) to the net."""
     loss: LossWeights = field(default_factory=LossWeights)
+    loss_unit: float = 1.0
+    """Length unit (m) of the loss terms (flow, SDF and contact in units, the hand's squared
+    error in units^2). The paper's weights were set in HOT's normalised frame (object scale
+    ~0.2 m); in metres the hand term (~5e-3 m^2) is drowned by the others. The cpu preset
+    measures in half_extent units."""
+    hand_lr_scale: float = 1.0
+    """Learning-rate multiplier of the hand decoder: its mean offsets are output biases that
+    Adam moves by ~lr per step, i.e. a few thousand steps to reach the ~70 mm from the cloud's
+    centroid to the joints at lr 5e-4."""
     lr: float = 1e-4
     """Adam learning rate (paper: 1e-4)."""
     batch_size: int = 6
@@ -100,13 +121,15 @@ class NetConfig:
         """Check every field (ValueError with one line naming it); returns self."""
         ints = ("n_points", "feat_dim", "disp_dim", "grid", "flow_k", "flow_level", "heads",
                 "fusion_layers", "unet_depth", "decoder_hidden", "decoder_layers", "n_keypoints",
-                "sdf_samples", "ik_iterations", "batch_size")
+                "sdf_samples", "ik_iterations", "batch_size", "plane_dim", "sample_pool",
+                "mesh_resolution")
         for name in ints:
             v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < (0 if name == "ik_iterations"
-                                                                     else 1):
+            if not isinstance(v, int) or isinstance(v, bool) or v < (0 if name in ("ik_iterations", "plane_dim",
+                                                                       "mesh_resolution") else 1):
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
-        for name in ("half_extent", "contact_lc", "lr"):
+        for name in ("half_extent", "contact_lc", "lr", "force_scale", "loss_unit",
+                     "hand_lr_scale"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not 0 < v < float("inf"):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
@@ -130,6 +153,8 @@ class NetConfig:
             raise ValueError("feat_dim must be divisible by heads")
         if self.grid % (2 ** self.unet_depth):
             raise ValueError("grid must be divisible by 2**unet_depth")
+        if self.mesh_resolution == 1:
+            raise ValueError("mesh_resolution must be 0 (grid + 1) or >= 2")
         if self.decoder_layers < 2:
             raise ValueError("decoder_layers must be >= 2")
         return self
@@ -142,10 +167,13 @@ class NetConfig:
 
     @classmethod
     def cpu(cls, **kw) -> "NetConfig":
-        """The shipped CPU default: N 512, tri-plane D 32, d 64, d' 32."""
+        """The shipped CPU default: N 512, tri-plane D 32 with 16 channels, d 64, d' 32, a 30 cm
+        decoder cube, 5 IK iterations (warm-started from the previous frame)."""
         base = cls(n_points=512, feat_dim=64, disp_dim=32, grid=32, sa_npoints=(256, 64, 16),
                    sa_k=(16, 16, 8), sa_dims=(32, 64, 128), flow_k=8, heads=4,
-                   decoder_hidden=64, unet_depth=2, sdf_samples=1024, batch_size=4, lr=5e-4)
+                   decoder_hidden=64, unet_depth=2, sdf_samples=1024, batch_size=4, lr=5e-4,
+                   half_extent=0.15, plane_dim=16, ik_iterations=5, mesh_resolution=33,
+                   loss_unit=0.15, hand_lr_scale=10.0)
         return replace(base, **kw)
 
     @classmethod

@@ -13,8 +13,12 @@ from __future__ import annotations
 
 import re
 import time
+import weakref
 
 import numpy as np
+
+
+_HANDS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
 def category(name: str) -> str:
@@ -23,20 +27,25 @@ def category(name: str) -> str:
 
 
 def evaluate(data, tracker, split: str | None = "test", max_sequences: int | None = None,
-             max_frames: int | None = None, iou_samples: int = 100_000, progress=None) -> dict:
+             max_frames: int | None = None, iou_samples: int = 100_000, progress=None,
+             forces: bool = True) -> dict:
     """{"iou_pct", "cd_mm", "mpjpe_mm", "pd_mm", "ciou_pct", "ms_per_frame", "frames",
-    "empty_meshes", "per_category": {cat: {...}}} over the split's sequences (None: all)."""
+    "empty_meshes", "per_category": {cat: {...}}} over the split's sequences (None: all) of
+    ``data`` (one root or a list). ``forces=False``: the glove is withheld (no tactile input;
+    the tracker's contact comes from its classifier)."""
     from drivers.hot import HotSequence
     from recon import metrics as M
     from recon.eval_refine import detect_convention, load_gt_sequence
     from recon.force_hand import HotHandForward
 
-    from .data import split_sequences
-    paths = split_sequences(data, split)[:max_sequences]
+    from .data import as_roots, split_sequences
+    paths = [p for r in as_roots(data) for p in split_sequences(r, split)][:max_sequences]
     if not paths:
         from drivers.errors import HotFormatError
         raise HotFormatError(f"{data}: no sequences in split {split!r}")
-    gt_hand = HotHandForward(tracker.hand)
+    gt_hand = _HANDS.get(tracker.hand)
+    if gt_hand is None:          # building one costs ~1 s; an ablation evaluates 5 times
+        gt_hand = _HANDS[tracker.hand] = HotHandForward(tracker.hand)
     rows: dict[str, dict[str, list]] = {}
     total_ms, frames, empty = 0.0, 0, 0
     for p in paths:
@@ -50,7 +59,7 @@ def evaluate(data, tracker, split: str | None = "test", max_sequences: int | Non
         for t in range(seq.frames):
             pts = np.asarray(view[t].pointcloud()["points"], np.float64) * seq.scale + seq.centre
             t0 = time.perf_counter()
-            pr = tracker.step(pts, seq.forces[t])
+            pr = tracker.step(pts, seq.forces[t] if forces else None)
             total_ms += 1e3 * (time.perf_counter() - t0)
             frames += 1
             gtm = M.MeshQuery(seq.obj_vertices[t], seq.faces)

@@ -58,10 +58,12 @@ class HandDecoder(nn.Module):
         return HandVotes(kp, T, offsets)
 
     @staticmethod
-    def pose(hand, keypoints: torch.Tensor, iterations: int = 30, with_mesh: bool = True):
-        """IK of the votes: (IKResult, vertices (B, V, 3) m or None) of ``hand``."""
+    def pose(hand, keypoints: torch.Tensor, iterations: int = 30, with_mesh: bool = True,
+             init: tuple | None = None):
+        """IK of the votes: (IKResult, vertices (B, V, 3) m or None) of ``hand``; ``init``
+        (pose, trans): warm start (``recon.net.ik.solve``)."""
         from .ik import solve
-        res = solve(hand, keypoints, iterations=iterations)
+        res = solve(hand, keypoints, iterations=iterations, init=init)
         verts = None
         if with_mesh:
             verts = hand.forward(res.pose.to(hand.dtype), res.trans.to(hand.dtype)).vertices

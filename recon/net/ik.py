@@ -173,13 +173,18 @@ def _hinge_twists(u, w, t, vbc, child_frame):
 
 
 def solve(hand, joints: torch.Tensor, shape=None, iterations: int = 30,
-          limit_weight: float = 1e-3) -> IKResult:
+          limit_weight: float = 1e-3, init: tuple | None = None) -> IKResult:
     """Pose and translation of ``hand`` whose keypoints best match ``joints`` (B, 21, 3) m;
     see the module docstring. Runs in float64 on a float64 copy of the hand's parameters
-    (no gradient to ``joints``)."""
+    (no gradient to ``joints``). ``init`` = (pose (B, 48), trans (B, 3)): start the iterations
+    there (e.g. the previous frame's solution when tracking) instead of the analytic start."""
     target = joints.detach().to(torch.float64)
     h64 = hand if hand.dtype == torch.float64 else _as64(hand)
-    pose, trans = analytic(h64, target, shape)
+    if init is None:
+        pose, trans = analytic(h64, target, shape)
+    else:
+        pose = torch.as_tensor(init[0], dtype=torch.float64).reshape(-1, 48).clone()
+        trans = torch.as_tensor(init[1], dtype=torch.float64).reshape(-1, 3).clone()
     if iterations > 0:
         pose = pose.clone().requires_grad_(True)
         trans = trans.clone().requires_grad_(True)

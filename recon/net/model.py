@@ -62,6 +62,10 @@ class NetOutput:
     current: FrameFeatures
 
 
+ABLATIONS = ("flow", "fusion", "tactile")
+"""Parts ``TrackingNet.forward`` can switch off at inference."""
+
+
 def region_means(forces: torch.Tensor, layout=None) -> torch.Tensor:
     """(B, ROWS, COLS) or (B, T) calibrated forces -> (B, 22) mean force M_j per region."""
     lay = layout or default_layout()
@@ -94,27 +98,41 @@ class TrackingNet(nn.Module):
         return FrameFeatures(points, f, levels, idx)
 
     def forward(self, prev: torch.Tensor | FrameFeatures, cur: torch.Tensor | FrameFeatures,
-                forces: torch.Tensor | None = None, queries: torch.Tensor | None = None) -> NetOutput:
+                forces: torch.Tensor | None = None, queries: torch.Tensor | None = None,
+                ablate: tuple = (), indices: tuple | None = None) -> NetOutput:
         """prev / cur: (B, N, 3) point clouds (or their cached ``FrameFeatures``); forces
         (B, ROWS, COLS) / (B, T) calibrated, or (B, 22) region means, or None (zeros);
-        queries (B, M, 3) input-frame positions for the SDF and contact heads."""
-        fp = prev if isinstance(prev, FrameFeatures) else self.encode(prev)
-        fc = cur if isinstance(cur, FrameFeatures) else self.encode(cur)
+        queries (B, M, 3) input-frame positions for the SDF and contact heads.
+
+        ``ablate`` (inference-time ablations of a net trained with every part, ``ABLATIONS``):
+        'flow' = zero flow and disparity features (I' sees P_{t-1} as it is), 'fusion' = F_v is
+        F_t (no transformer), 'tactile' = no tactile input (zero region forces).
+        ``indices``: (prev, cur) precomputed ``LevelIndices`` lists (or None each) for the
+        backbone, as the data loader gives them."""
+        ip, ic = indices if indices is not None else (None, None)
+        fp = prev if isinstance(prev, FrameFeatures) else self.encode(prev, ip)
+        fc = cur if isinstance(cur, FrameFeatures) else self.encode(cur, ic)
         centre = fc.points.mean(dim=1)                                        # (B, 3)
         lv = self.cfg.flow_level - 1
         (xp, ffp), (xc, ffc) = fp.levels[lv], fc.levels[lv]
         fl = self.flow(xp, ffp, xc, ffc, fp.points)
+        if "flow" in ablate:
+            fl = FlowOutput(torch.zeros_like(fl.flow), torch.zeros_like(fl.coarse_flow), fl.prob,
+                            fl.matched, fl.neighbours, torch.zeros_like(fl.disparity),
+                            torch.zeros_like(fl.dense_features))
         warped = fp.points + fl.flow
-        ff, _, _ = self.backbone_flow(warped, fl.dense_features)
+        # I' groups P_{t-1} + f with P_{t-1}'s own FPS / kNN indices: the flow moves points
+        # by far less than the group radii, and it saves a second sampling pass per frame.
+        ff, _, _ = self.backbone_flow(warped, fl.dense_features, fp.indices)
         c = centre[:, None]
-        fv = self.fusion(fc.features, fc.points - c, ff, warped - c)
+        fv = fc.features if "fusion" in ablate else self.fusion(fc.features, fc.points - c, ff, warped - c)
         if self.tactile is not None:
-            if forces is None:
+            if forces is None or "tactile" in ablate:
                 m = fv.new_zeros(fv.shape[0], N_REGIONS)
             else:
                 f = torch.as_tensor(forces)
                 m = f.to(fv) if f.shape[-1] == N_REGIONS and f.dim() == 2 else region_means(f).to(fv)
-            fv = fv + self.tactile(m)[:, None]
+            fv = fv + self.tactile(m * self.cfg.force_scale)[:, None]
         planes = self.object.planes(fv, fc.points - c)
         votes = self.hand(fv, fc.points - c)
         votes = HandVotes(votes.keypoints + c, votes.weights, votes.offsets)
@@ -146,12 +164,14 @@ def losses(cfg: NetConfig, out: NetOutput, prev_points: torch.Tensor, sdf_target
     contact (B, M) bool c_x at the queries (from the glove on the ground-truth or predicted
     hand: ``recon.net.contact.contact_labels``)."""
     w = cfg.loss
+    u = cfg.loss_unit
+    # the logged terms stay in metres (m^2 for the hand); the total is in loss_unit units
     t = {"flow": flow_loss(prev_points, out.flow.flow, out.current.points),
          "sdf": (out.sdf - sdf_target).abs().mean(),
          "hand": hand_loss(out.votes.keypoints, joints_target)}
-    total = w.flow * t["flow"] + w.sdf * t["sdf"] + w.hand * t["hand"]
+    total = (w.flow * t["flow"] + w.sdf * t["sdf"]) / u + w.hand * t["hand"] / u ** 2
     if contact is not None:
         t["contact"] = contact_loss(out.sdf, contact)
         t["classifier"] = classifier_loss(out.contact_logits, contact)
-        total = total + w.contact * (t["contact"] + t["classifier"])
+        total = total + w.contact * (t["contact"] / u + t["classifier"])
     return LossTerms(total, {k: v.detach() for k, v in t.items()})

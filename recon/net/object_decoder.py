@@ -81,11 +81,14 @@ class ObjectDecoder(nn.Module):
     """F_v (B, N, d) at points (B, N, 3) -> tri-plane features; SDF (m) at query points."""
 
     def __init__(self, feat_dim: int, grid: int, half_extent: float, unet_depth: int = 2,
-                 hidden: int = 128, layers: int = 5):
+                 hidden: int = 128, layers: int = 5, plane_dim: int = 0):
         super().__init__()
         self.grid, self.half_extent = grid, float(half_extent)
-        self.unet = UNet2D(feat_dim, unet_depth)
-        dims = [feat_dim + 3] + [hidden] * (layers - 1) + [1]
+        c = plane_dim or feat_dim
+        # A narrower plane than F_v: the U-Net's convolutions dominate a CPU frame (~c^2).
+        self.proj = nn.Linear(feat_dim, c) if c != feat_dim else None
+        self.unet = UNet2D(c, unet_depth)
+        dims = [c + 3] + [hidden] * (layers - 1) + [1]
         mods = []
         for i, (a, b) in enumerate(zip(dims[:-1], dims[1:])):
             mods.append(nn.Linear(a, b))
@@ -98,10 +101,12 @@ class ObjectDecoder(nn.Module):
         if cfg.planes != "triplane":
             raise NotImplementedError("only the tri-plane object decoder is implemented")
         return cls(cfg.feat_dim, cfg.grid, cfg.half_extent, cfg.unet_depth, cfg.decoder_hidden,
-                   cfg.decoder_layers)
+                   cfg.decoder_layers, cfg.plane_dim)
 
     def planes(self, fv: torch.Tensor, xyz: torch.Tensor) -> torch.Tensor:
-        """(B, 3, d, D, D) processed tri-plane features."""
+        """(B, 3, c, D, D) processed tri-plane features (c = plane_dim or d)."""
+        if self.proj is not None:
+            fv = self.proj(fv)
         p = scatter_planes(xyz, fv, self.grid, self.half_extent)
         B, P, C, D, _ = p.shape
         return self.unet(p.reshape(B * P, C, D, D)).reshape(B, P, C, D, D)
@@ -123,6 +128,30 @@ class ObjectDecoder(nn.Module):
         q = q.expand(planes.shape[0], -1, -1)
         out = torch.cat([self.query(planes, q[:, i:i + chunk]) for i in range(0, q.shape[1], chunk)], 1)
         return out.reshape(-1, resolution, resolution, resolution), (np.full(3, -h), np.full(3, h))
+
+    def sdf_grid_banded(self, planes: torch.Tensor, resolution: int, stride: int = 4,
+                        band: float = 1.5):
+        """Like ``sdf_grid`` for one cloud (B = 1), but coarse to fine: the SDF is decoded at
+        every ``stride``-th grid point (per axis), trilinearly upsampled, and decoded exactly
+        only where the upsampled value is within ``band`` coarse cell diagonals of zero. Far
+        from the surface the grid holds the interpolated value (right sign, approximate
+        magnitude), which marching cubes does not use. ``resolution - 1`` must be a multiple
+        of ``stride``. A ~5-10x saving of MLP evaluations for an object filling a fraction of
+        the cube."""
+        if planes.shape[0] != 1 or (resolution - 1) % stride:
+            return self.sdf_grid(planes, resolution)
+        h = self.half_extent
+        rc = (resolution - 1) // stride + 1
+        coarse, _ = self.sdf_grid(planes, rc)
+        fine = F.interpolate(coarse[:, None], size=(resolution,) * 3, mode="trilinear",
+                             align_corners=True)[0, 0]
+        thr = band * np.sqrt(3.0) * 2 * h / (rc - 1)
+        sel = (fine.abs() < thr).nonzero()
+        if len(sel):
+            step = 2 * h / (resolution - 1)
+            q = (sel.to(planes.dtype) * step - h)[None]
+            fine[sel[:, 0], sel[:, 1], sel[:, 2]] = self.query(planes, q)[0]
+        return fine[None], (np.full(3, -h), np.full(3, h))
 
 
 def extract_mesh(sdf_grid, bounds, level: float = 0.0, closed: bool = True):

@@ -48,10 +48,22 @@ def fps_numpy(xyz: np.ndarray, m: int) -> np.ndarray:
         raise ValueError(f"cannot sample {m} of {n} points")
     out = np.empty(m, dtype=np.int64)
     cur = int(((xyz - xyz.mean(0)) ** 2).sum(1).argmax())
+    # per-axis contiguous columns and in-place ufuncs: the loop is bound by numpy's per-call
+    # overhead, not by the arithmetic (same sums in the same order as ((p - q) ** 2).sum(1))
+    x, y, z = (np.ascontiguousarray(xyz[:, i]) for i in range(3))
     dist = np.full(n, np.inf)
+    d, tmp = np.empty(n), np.empty(n)
     for i in range(m):
         out[i] = cur
-        dist = np.minimum(dist, ((xyz - xyz[cur]) ** 2).sum(1))
+        np.subtract(x, x[cur], out=d)
+        np.multiply(d, d, out=d)
+        np.subtract(y, y[cur], out=tmp)
+        np.multiply(tmp, tmp, out=tmp)
+        np.add(d, tmp, out=d)
+        np.subtract(z, z[cur], out=tmp)
+        np.multiply(tmp, tmp, out=tmp)
+        np.add(d, tmp, out=d)
+        np.minimum(dist, d, out=dist)
         cur = int(dist.argmax())
     return out
 
@@ -133,11 +145,21 @@ def compute_indices(xyz: torch.Tensor, npoints, ks) -> list[LevelIndices]:
 # --- layers ------------------------------------------------------------------------------------
 
 def mlp(dims, last_act: bool = True) -> nn.Sequential:
-    """Shared per-point MLP (Linear + ReLU); no batch normalisation (it would couple the batch)."""
+    """Shared per-point MLP (Linear + ReLU); no batch normalisation (it would couple the batch).
+
+    He (Kaiming) initialisation with zero biases: with torch's default Linear init (weights
+    of variance 1 / (3 fan_in), biases of the same size) the per-point part of the signal
+    shrinks at every layer, and after the ~20 layers of the backbone the features were the
+    same at every point (std over the points ~1e-4 of their size): nothing for the votes to
+    select."""
     layers = []
     for i, (a, b) in enumerate(zip(dims[:-1], dims[1:])):
-        layers.append(nn.Linear(a, b))
-        if last_act or i < len(dims) - 2:
+        lin = nn.Linear(a, b)
+        act = last_act or i < len(dims) - 2
+        nn.init.kaiming_normal_(lin.weight, nonlinearity="relu" if act else "linear")
+        nn.init.zeros_(lin.bias)
+        layers.append(lin)
+        if act:
             layers.append(nn.ReLU())
     return nn.Sequential(*layers)
 

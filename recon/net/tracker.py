@@ -2,7 +2,7 @@
 backbone pass per frame).
 
     from recon.net.tracker import Tracker, load
-    tracker = load()                 # the shipped checkpoint (not shipped yet), or load(path)
+    tracker = load()                 # the shipped cpu checkpoint, or load(path)
     tracker.reset()
     pred = tracker.step(points, forces)    # points (n, 3) m, forces (24, 48) calibrated or None
 
@@ -19,10 +19,10 @@ import torch
 
 from .hand_decoder import HandDecoder
 from .object_decoder import extract_mesh
-from .pointnet2 import fps_numpy
+from .pointnet2 import precompute_indices, stack_indices
 
 SHIPPED = Path(__file__).with_name("data") / "vitam-net-cpu.safetensors"
-"""Where the shipped CPU checkpoint will live (package data; not trained yet)."""
+"""The shipped cpu checkpoint (package data)."""
 
 
 @dataclass
@@ -48,35 +48,72 @@ class FramePrediction:
     timings: dict = field(default_factory=dict)
 
 
-def sample_points(points, n: int) -> np.ndarray:
-    """(n, 3) float32: farthest-point sample of a cloud with >= n points, or the cloud repeated
-    (deterministically) up to n points."""
+def sample_points(points, n: int, pool: int | None = 3, rng=None) -> np.ndarray:
+    """(n, 3) float32 from a cloud, spread evenly over it: a random subset of ``pool`` x n
+    points (``pool=None``: the whole cloud), a voxel grid sized to leave ~1.25 n occupied
+    voxels (two refinements of the voxel size, assuming a surface-like cloud), one random point
+    per voxel, n of them at random (or all, topped up with random other points). ``rng``:
+    default a fixed seed, so that inference is deterministic. A cloud with fewer than n
+    points is repeated (deterministically) up to n. Replaces exact farthest-point sampling,
+    which is a Python loop of n steps (tens of ms for n = 512) and was the largest cost of a
+    frame; the voxel grid costs ~1 ms and covers the cloud nearly as evenly."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     p = p[np.isfinite(p).all(1)]
     if len(p) == 0:
         raise ValueError("empty point cloud")
-    if len(p) >= n:
-        return p[fps_numpy(p, n)].astype(np.float32)
-    return np.resize(p, (n, 3)).astype(np.float32)
+    if len(p) < n:
+        return np.resize(p, (n, 3)).astype(np.float32)
+    rng = np.random.default_rng(0) if rng is None else rng
+    if pool is not None and len(p) > pool * n:
+        p = p[rng.choice(len(p), pool * n, replace=False)]
+    else:
+        p = p[rng.permutation(len(p))]
+    lo = p.min(0)
+    ext = float((p.max(0) - lo).max())
+    if ext <= 0:
+        return p[:n].astype(np.float32)
+    target = 1.25 * n
+    v = ext / np.sqrt(target)
+    for _ in range(3):
+        key = np.floor((p - lo) / v).astype(np.int64)
+        key = (key[:, 0] * 1_000_003 + key[:, 1]) * 1_000_033 + key[:, 2]
+        _, first = np.unique(key, return_index=True)
+        if len(first) >= n and len(first) <= 2 * target:
+            break
+        v *= np.sqrt(max(len(first), 1) / target)
+    if len(first) >= n:
+        pick = first[rng.choice(len(first), n, replace=False)]
+    else:
+        rest = np.setdiff1d(np.arange(len(p)), first)
+        pick = np.concatenate([first, rest[rng.choice(len(rest), n - len(first), replace=False)]])
+    return p[np.sort(pick)].astype(np.float32)
 
 
 class Tracker:
     """Stateful per-frame inference around a ``TrackingNet``."""
 
     def __init__(self, net, hand=None, mesh_resolution: int | None = None,
-                 ik_iterations: int | None = None, with_mesh: bool = True):
+                 ik_iterations: int | None = None, with_mesh: bool = True,
+                 warm_start: bool = True, ablate: tuple = ()):
+        """``warm_start``: the IK starts from the previous frame's pose (the analytic start on
+        the first frame after ``reset``). ``ablate``: parts switched off at inference (see
+        ``TrackingNet.forward``; 'contact' = the classifier's contact instead of the glove's)."""
         from recon.hand import load as load_hand
         self.net = net.eval()
         self.cfg = net.cfg
         self.hand = hand or load_hand()
-        self.mesh_resolution = mesh_resolution or self.cfg.grid
+        self.mesh_resolution = mesh_resolution or self.cfg.mesh_resolution or self.cfg.grid + 1
         self.ik_iterations = self.cfg.ik_iterations if ik_iterations is None else ik_iterations
         self.with_mesh = with_mesh
+        self.warm_start = warm_start
+        self.ablate = tuple(ablate)
         self._prev = None
+        self._pose = None
 
     def reset(self) -> None:
-        """Forget the previous frame (the next step has zero flow)."""
+        """Forget the previous frame (the next step has zero flow, the IK starts afresh)."""
         self._prev = None
+        self._pose = None
 
     @torch.no_grad()
     def step(self, points, forces=None) -> FramePrediction:
@@ -89,29 +126,35 @@ class Tracker:
             now = time.perf_counter()
             t[name] = now - last
             last = now
-        x = torch.from_numpy(sample_points(points, self.cfg.n_points))[None]
+        xs = sample_points(points, self.cfg.n_points, self.cfg.sample_pool)
+        # numpy / cKDTree indices: at batch 1 far cheaper than torch's per-iteration FPS loop
+        idx = stack_indices([precompute_indices(xs, self.cfg.sa_npoints, self.cfg.sa_k)])
         lap("sample")
-        cur = self.net.encode(x)
+        cur = self.net.encode(torch.from_numpy(xs)[None], idx)
         lap("backbone")
         prev = self._prev if self._prev is not None else cur
         f = None if forces is None else torch.as_tensor(np.asarray(forces, np.float32))[None]
-        out = self.net(prev, cur, f)
+        out = self.net(prev, cur, f, ablate=self.ablate) if self.ablate else self.net(prev, cur, f)
         self._prev = cur
         lap("net")
-        grid, (lo, hi) = self.net.object.sdf_grid(out.planes, self.mesh_resolution)
+        grid, (lo, hi) = self.net.object.sdf_grid_banded(out.planes, self.mesh_resolution)
         c = out.centre[0].numpy().astype(np.float64)
         bounds = (lo + c, hi + c)
         g = grid[0].numpy()
         verts, faces = extract_mesh(g, bounds) if self.with_mesh else (np.zeros((0, 3)), np.zeros((0, 3), np.int64))
         lap("mesh")
         kp = out.votes.keypoints
-        res, hv = HandDecoder.pose(self.hand, kp, self.ik_iterations, with_mesh=self.with_mesh)
-        tax = self.hand.forward(res.pose.to(self.hand.dtype), res.trans.to(self.hand.dtype),
-                                with_mesh=False).taxels
-        if forces is not None:
+        init = self._pose if self.warm_start else None
+        res, hv = HandDecoder.pose(self.hand, kp, self.ik_iterations, with_mesh=self.with_mesh,
+                                   init=init)
+        self._pose = (res.pose, res.trans)
+        if forces is not None and "contact" not in self.ablate:
             from .contact import active_taxels
             contact = active_taxels(f, self.cfg.contact_threshold)[0].numpy()
         else:
+            # the taxels on the predicted hand (a skinning pass) only for the classifier
+            tax = self.hand.forward(res.pose.to(self.hand.dtype), res.trans.to(self.hand.dtype),
+                                    with_mesh=False).taxels
             contact = (self.net.contact(tax.to(out.fused) - out.centre[:, None], out.fused,
                                         cur.points - out.centre[:, None])[0] > 0).numpy()
         lap("hand")
@@ -132,7 +175,6 @@ def load(path=None, **kw) -> Tracker:
     from .checkpoint import load_checkpoint
     p = Path(path) if path is not None else SHIPPED
     if not p.is_file():
-        raise FileNotFoundError(f"no tracking-net checkpoint at {p}" +
-                                (" (the CPU checkpoint is not trained / shipped yet)" if path is None else ""))
+        raise FileNotFoundError(f"no tracking-net checkpoint at {p}")
     net, _, _ = load_checkpoint(p)
     return Tracker(net, **kw)

@@ -6,11 +6,14 @@ paper's weighted losses (``recon.net.model.losses``). After every epoch: validat
 ``val`` split when it has sequences (mean keypoint error of the votes, mm; mean |SDF error|, mm),
 a row in ``OUT/log.csv``, and ``OUT/last.safetensors`` (net, Adam state, history; no pickle).
 ``resume=True`` continues from ``OUT/last.safetensors``: with the same data the next epoch's
-losses equal those of an uninterrupted run (no dropout, no torch RNG in the loop; samples are a
-function of (seed, epoch, index)).
+losses equal those of an uninterrupted run (no dropout, no torch RNG in the loop; samples,
+augmentation included, are a function of (seed, epoch, index)).
 
-Not yet here (issue 16): augmentation, TensorBoard, IoU / CD / MPJPE-after-IK validation, the
-error model stored in the checkpoint.
+Every ``val_every`` epochs (and after the last) the tracker runs on the first ``val_frames``
+frames of a few validation sequences: object IoU / CD and hand MPJPE after IK
+(``recon.net.evaluate``). TensorBoard scalars go to ``OUT/tb`` when the ``tensorboard``
+package is installed. After the last epoch the net's error model on the validation split
+(``recon.net.error_model``) is written into the checkpoint's metadata when ``error_model``.
 """
 from __future__ import annotations
 
@@ -25,18 +28,22 @@ import torch
 
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import NetConfig
-from .data import HotPairs, SampleConfig, collate, split_sequences
+from .data import Augment, HotPairs, SampleConfig, as_roots, collate, split_sequences
 from .model import TrackingNet, losses
 
 LOG_FIELDS = ("epoch", "seconds", "loss", "flow", "sdf", "hand", "contact", "classifier",
-              "val_kp_mm", "val_sdf_mm")
+              "val_kp_mm", "val_sdf_mm", "val_iou_pct", "val_cd_mm", "val_mpjpe_mm")
 
 
 @dataclass
 class TrainConfig:
-    """data: HOT-layout root; out: run directory; net: preset name or a NetConfig dict."""
+    """data: HOT-layout root(s); out: run directory; net: preset name or a NetConfig dict.
 
-    data: str
+    val_data: validate on every sequence of this root (e.g. a simulation with its own seed);
+    the training set is then every sequence of ``data`` (all its splits). Without it: train
+    on ``data``'s train split, validate on its val split."""
+
+    data: str | list
     out: str
     net: str | dict = "cpu"
     epochs: int = 10
@@ -45,10 +52,21 @@ class TrainConfig:
     max_sequences: int | None = None
     max_frames: int | None = None
     threads: int | None = None
+    val_data: str | None = None
+    augment: dict | None = None
+    """``Augment`` fields (None: no augmentation; {} the defaults)."""
+    val_every: int = 1
+    val_sequences: int = 3
+    val_frames: int = 4
+    error_model: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.epochs, int) or self.epochs < 1:
             raise ValueError("epochs must be an integer >= 1")
+        if not isinstance(self.val_every, int) or self.val_every < 1:
+            raise ValueError("val_every must be an integer >= 1")
+        if self.augment is not None:
+            Augment(**self.augment)
         self.net_config()
 
     def net_config(self) -> NetConfig:
@@ -64,6 +82,15 @@ class TrainResult:
 
     history: list = field(default_factory=list)
     checkpoint: Path | None = None
+
+
+def _adam(net: TrackingNet, cfg: NetConfig) -> torch.optim.Adam:
+    """Adam at cfg.lr, the hand decoder at cfg.lr * cfg.hand_lr_scale."""
+    hand = {id(p) for p in net.hand.parameters()}
+    rest = [p for p in net.parameters() if id(p) not in hand]
+    return torch.optim.Adam([{"params": rest},
+                             {"params": list(net.hand.parameters()),
+                              "lr": cfg.lr * cfg.hand_lr_scale}], lr=cfg.lr)
 
 
 def _opt_state(opt: torch.optim.Adam, params) -> dict:
@@ -93,7 +120,8 @@ def validate(net: TrackingNet, ds: HotPairs) -> dict:
     bs = net.cfg.batch_size
     for s in range(0, len(ds), bs):
         b = collate([ds[k] for k in range(s, min(s + bs, len(ds)))])
-        out = net(b["prev"], b["cur"], b["forces"], b["queries"])
+        out = net(b["prev"], b["cur"], b["forces"], b["queries"],
+                  indices=(b["prev_idx"], b["cur_idx"]))
         kp.append((out.votes.keypoints - b["joints"]).norm(dim=-1).mean(-1))
         sd.append((out.sdf - b["sdf"]).abs().mean(-1))
     net.train()
@@ -112,7 +140,7 @@ def train(cfg: TrainConfig, progress=None) -> TrainResult:
     torch.manual_seed(cfg.seed)
     net = TrackingNet(ncfg)
     params = list(net.parameters())
-    opt = torch.optim.Adam(params, lr=ncfg.lr)
+    opt = _adam(net, ncfg)
     history, start = [], 0
     if cfg.resume and last.is_file():
         net, meta, extra = load_checkpoint(last)
@@ -120,31 +148,36 @@ def train(cfg: TrainConfig, progress=None) -> TrainResult:
             raise ValueError(f"{last}: the checkpoint's net config differs from --config")
         net.train()
         params = list(net.parameters())
-        opt = torch.optim.Adam(params, lr=ncfg.lr)
+        opt = _adam(net, ncfg)
         _load_opt_state(opt, params, extra)
         history, start = meta["history"], int(meta["epoch"])
     net.train()
     sample = SampleConfig(seed=cfg.seed)
-    ds = HotPairs(cfg.data, "train", ncfg, sample, max_sequences=cfg.max_sequences,
-                  max_frames=cfg.max_frames)
+    aug = Augment(**cfg.augment) if cfg.augment is not None else None
+    train_split = None if cfg.val_data else "train"
+    ds = HotPairs(cfg.data, train_split, ncfg, sample, max_sequences=cfg.max_sequences,
+                  max_frames=cfg.max_frames, augment=aug)
+    val_root, val_split = (cfg.val_data, None) if cfg.val_data else (cfg.data, "val")
     val = None
-    if split_sequences(cfg.data, "val"):
-        val = HotPairs(cfg.data, "val", ncfg, SampleConfig(seed=cfg.seed + 1), hand=ds.hand,
+    if any(split_sequences(r, val_split) for r in as_roots(val_root)):
+        val = HotPairs(val_root, val_split, ncfg, SampleConfig(seed=cfg.seed + 1), hand=ds.hand,
                        max_sequences=cfg.max_sequences, max_frames=cfg.max_frames)
     log = out / "log.csv"
     if not cfg.resume or not log.is_file():
         with log.open("w", newline="") as f:
             csv.writer(f).writerow(LOG_FIELDS)
+    tb = _tensorboard(out)
+    meta = {}
     for epoch in range(start, cfg.epochs):
         t0 = time.perf_counter()
-        sample.seed = cfg.seed * 100003 + epoch
         order = np.random.default_rng([cfg.seed, epoch]).permutation(len(ds))
         bs = ncfg.batch_size
         n_batches = (len(order) + bs - 1) // bs
         sums: dict = {}
         for bi in range(n_batches):
-            b = collate([ds[int(k)] for k in order[bi * bs:(bi + 1) * bs]])
-            o = net(b["prev"], b["cur"], b["forces"], b["queries"])
+            b = collate([ds.draw(int(k), epoch) for k in order[bi * bs:(bi + 1) * bs]])
+            o = net(b["prev"], b["cur"], b["forces"], b["queries"],
+                    indices=(b["prev_idx"], b["cur_idx"]))
             lt = losses(ncfg, o, b["prev"], b["sdf"], b["joints"], b["contact"])
             opt.zero_grad()
             lt.total.backward()
@@ -156,16 +189,82 @@ def train(cfg: TrainConfig, progress=None) -> TrainResult:
                 progress(epoch, bi, n_batches, terms)
         row = {k: v / n_batches for k, v in sums.items()}
         row["epoch"] = epoch + 1
+        row["train_seconds"] = time.perf_counter() - t0
         if val is not None:
             row.update(validate(net, val))
+            if (epoch + 1) % cfg.val_every == 0 or epoch + 1 == cfg.epochs:
+                row.update(validate_tracking(net, val_root, val_split, ds.hand, cfg))
         row["seconds"] = time.perf_counter() - t0
         history.append(row)
         with log.open("a", newline="") as f:
             csv.writer(f).writerow([row.get(k, "") for k in LOG_FIELDS])
+        if tb is not None:
+            for k, v in row.items():
+                if k != "epoch" and isinstance(v, float):
+                    tb.add_scalar(k, v, epoch + 1)
+            tb.flush()
         meta = {"epoch": epoch + 1, "history": history, "train": cfg.to_dict(),
-                "software": _software_version()}
+                "software": _software_version(), "data": data_provenance(cfg),
+                "validation": {k: v for k, v in row.items() if k.startswith("val_")}}
         save_checkpoint(last, net, meta, extra=_opt_state(opt, params))
+    if tb is not None:
+        tb.close()
+    if cfg.error_model and val is not None and last.is_file():
+        from .checkpoint import read_header
+        from .error_model import error_model
+        head = read_header(last)
+        if "error_model" not in head["meta"] or head["meta"].get("error_model_epoch") != head["meta"]["epoch"]:
+            net, meta, extra = load_checkpoint(last)
+            meta["error_model"] = error_model(net, val_root, val_split, hand=ds.hand)
+            meta["error_model_epoch"] = meta["epoch"]
+            save_checkpoint(last, net, meta, extra=extra)
     return TrainResult(history, last if last.is_file() else None)
+
+
+@torch.no_grad()
+def validate_tracking(net: TrackingNet, root, split, hand, cfg: TrainConfig) -> dict:
+    """IoU / CD / MPJPE (after IK) of the tracker on the first ``cfg.val_frames`` frames of
+    ``cfg.val_sequences`` validation sequences (a cheap periodic check)."""
+    from .evaluate import evaluate
+    from .tracker import Tracker
+    net.eval()
+    r = evaluate(root, Tracker(net, hand=hand.model), split,
+                 max_sequences=cfg.val_sequences, max_frames=cfg.val_frames)
+    net.train()
+    return {"val_iou_pct": r["iou_pct"], "val_cd_mm": r["cd_mm"], "val_mpjpe_mm": r["mpjpe_mm"]}
+
+
+def data_provenance(cfg: TrainConfig) -> dict:
+    """The training / validation roots with the simulator version and seed each records
+    (``sim.json`` of its first sequence; {} for data that is not simulated)."""
+    out = {}
+    for key, roots in (("train", as_roots(cfg.data)), ("val", as_roots(cfg.val_data) if cfg.val_data else [])):
+        out[key] = [dict(root=str(r), **_sim_info(r)) for r in roots]
+    return out
+
+
+def _sim_info(root) -> dict:
+    for p in sorted(Path(root).glob("*/*/Sequence*/sim.json"))[:1]:
+        try:
+            j = json.loads(p.read_text())
+        except (OSError, ValueError):
+            return {}
+        c = j.get("config", {})
+        sensor = c.get("sensor")
+        return {"format": j.get("format"), "format_version": j.get("version"),
+                "seed": c.get("seed", j.get("seed")), "sequences": c.get("sequences"),
+                "frames": c.get("frames"), "camera": c.get("camera"), "grasp": c.get("grasp"),
+                "sensor": sensor.get("model") if isinstance(sensor, dict) else sensor,
+                "software": j.get("software")}
+    return {}
+
+
+def _tensorboard(out: Path):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:              # tensorboard not installed: the CSV log only
+        return None
+    return SummaryWriter(str(out / "tb"))
 
 
 def _software_version() -> str:
