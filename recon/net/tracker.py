@@ -115,6 +115,12 @@ class Tracker:
         self._prev = None
         self._pose = None
 
+    def set_warm_start(self, pose, trans) -> None:
+        """Start the next step's IK from this hand: pose (48,) axis-angle, trans (3,) m (e.g. a
+        stored previous frame when a run resumes, so it continues as it would have)."""
+        self._pose = (torch.as_tensor(np.asarray(pose), dtype=torch.float64).reshape(1, -1),
+                      torch.as_tensor(np.asarray(trans), dtype=torch.float64).reshape(1, 3))
+
     @torch.no_grad()
     def step(self, points, forces=None) -> FramePrediction:
         """One frame: ``points`` (n, 3) m, ``forces`` (24, 48) / (456,) calibrated or None."""

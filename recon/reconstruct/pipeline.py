@@ -390,11 +390,8 @@ def _track(frames: SessionFrames, plan, w: ReconstructionWriter, model: Model,
         tracker.step(_input(frames, c0, cfg), frames.forces(int(plan.glove_index[start - 1])))
         # ... and the IK warm-starts from the previous frame's solution: the stored one (the
         # warm-up step above started from scratch)
-        if hasattr(tracker, "_pose"):
-            import torch
-            pose, trans = w.stored_net_pose(start - 1)
-            tracker._pose = (torch.as_tensor(pose, dtype=torch.float64)[None],
-                             torch.as_tensor(trans, dtype=torch.float64)[None])
+        if hasattr(tracker, "set_warm_start"):
+            tracker.set_warm_start(*w.stored_net_pose(start - 1))
     n = len(plan)
     net_ms, ref_ms, wr_ms = [], [], []
     done = start
