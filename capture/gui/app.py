@@ -76,6 +76,29 @@ def make_app(argv: list[str] | None = None):
     return app
 
 
+def open_window(*, demo: bool, sessions_dir, glove, camera, refresh_hz: float, size,
+                oak_settings, before_show=None):
+    """The main window, shown, with the demo devices or the given glove / camera connected.
+    ``before_show(win)``: settings to apply before it is shown (e.g. the starting tab)."""
+    from .main_window import MainWindow
+
+    win = MainWindow(sessions_dir=sessions_dir, refresh_hz=refresh_hz, oak_settings=oak_settings)
+    win.resize(*size)
+    if before_show is not None:
+        before_show(win)
+    win.show()
+    if demo:
+        win.start_demo(camera_spec=camera)
+    else:
+        if glove:
+            win.devices.set_glove_spec(glove)
+            win.hub.connect_glove(glove)
+        if camera:
+            win.devices.set_camera_spec(camera)
+            win.hub.connect_camera(camera)
+    return win
+
+
 def run_app(demo: bool = False, screenshot: str | None = None, after: float = 2.0,
             sessions_dir: str | None = None, glove: str | None = None,
             camera: str | None = None, refresh_hz: float = 30.0, size=(1480, 900),
@@ -89,20 +112,8 @@ def run_app(demo: bool = False, screenshot: str | None = None, after: float = 2.
     app = make_app()
     from PySide6 import QtCore
 
-    from .main_window import MainWindow
-
-    win = MainWindow(sessions_dir=sessions_dir, refresh_hz=refresh_hz, oak_settings=oak_settings)
-    win.resize(*size)
-    win.show()
-    if demo:
-        win.start_demo(camera_spec=camera)
-    else:
-        if glove:
-            win.devices.set_glove_spec(glove)
-            win.hub.connect_glove(glove)
-        if camera:
-            win.devices.set_camera_spec(camera)
-            win.hub.connect_camera(camera)
+    win = open_window(demo=demo, sessions_dir=sessions_dir, glove=glove, camera=camera,
+                      refresh_hz=refresh_hz, size=size, oak_settings=oak_settings)
     result = {"code": 0}
     if screenshot:
         out = Path(screenshot)

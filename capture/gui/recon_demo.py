@@ -111,7 +111,7 @@ def run_app_on_tab(tab: str = "views", demo: bool = False, screenshot: str | Non
     Reconstruction tab shows at start. Returns the exit code."""
     import os
 
-    from .app import SCREENSHOT_WAIT_S, make_app, needs_offscreen
+    from .app import SCREENSHOT_WAIT_S, make_app, needs_offscreen, open_window
 
     if tab not in TABS:
         raise ValueError(f"--tab must be one of {', '.join(TABS)}")
@@ -120,25 +120,16 @@ def run_app_on_tab(tab: str = "views", demo: bool = False, screenshot: str | Non
     app = make_app()
     from PySide6 import QtCore
 
-    from .main_window import MainWindow
+    def settings(win) -> None:
+        if model:
+            win.recon.model_path = str(model)
+        pages = {"views": win.tabs.widget(0), "sessions": win.browser,
+                 "reconstruction": win.recon, "calibration": win.calib_tab}
+        win.tabs.setCurrentWidget(pages[tab])
 
-    win = MainWindow(sessions_dir=sessions_dir, refresh_hz=refresh_hz, oak_settings=oak_settings)
-    win.resize(*size)
-    if model:
-        win.recon.model_path = str(model)
-    pages = {"views": win.tabs.widget(0), "sessions": win.browser, "reconstruction": win.recon,
-             "calibration": win.calib_tab}
-    win.tabs.setCurrentWidget(pages[tab])
-    win.show()
-    if demo:
-        win.start_demo(camera_spec=camera)
-    else:
-        if glove:
-            win.devices.set_glove_spec(glove)
-            win.hub.connect_glove(glove)
-        if camera:
-            win.devices.set_camera_spec(camera)
-            win.hub.connect_camera(camera)
+    win = open_window(demo=demo, sessions_dir=sessions_dir, glove=glove, camera=camera,
+                      refresh_hz=refresh_hz, size=size, oak_settings=oak_settings,
+                      before_show=settings)
     result = {"code": 0}
     recon_demo = demo and tab == "reconstruction"
     failed = {"msg": None}
