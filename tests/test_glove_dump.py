@@ -146,9 +146,12 @@ def test_interrupt_while_reading_a_port_prints_what_was_read(virtual_glove):
     import signal
     import time
 
+    # SIGINT at its default in the child: a shell starts background jobs with it ignored, and
+    # Python then installs no KeyboardInterrupt handler (the test would hang, not fail)
     p = subprocess.Popen(CAPTURE + ["glove-dump", virtual_glove.path, "--seconds", "60",
                                     "--json"],
-                         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         # interrupt once it has the port open (its fds name the pty) and frames came in
         end = time.monotonic() + 60

@@ -325,8 +325,13 @@ def test_socket_bursts_are_spread_at_the_frame_period():
     data = encode_frames(raw)
     fb = FRAME_BYTES * per
 
+    started = threading.Event()
+
     def serve():
         conn, _ = srv.accept()
+        # pyserial's socket:// open() discards whatever already arrived (reset_input_buffer):
+        # send once the device is streaming, or the first burst can vanish in that race
+        started.wait(10)
         t0 = time.monotonic()
         for b in range(n_bursts):
             time.sleep(max(0.0, t0 + b * 0.04 - time.monotonic()))
@@ -337,6 +342,7 @@ def test_socket_bursts_are_spread_at_the_frame_period():
     th = threading.Thread(target=serve, daemon=True)
     th.start()
     dev = GloveDevice(f"socket://127.0.0.1:{port}").start()
+    started.set()
     try:
         frames = _read_n(dev, n_bursts * per, timeout=20.0)
     finally:
