@@ -33,15 +33,24 @@ class MeshQuery:
         import open3d as o3d
 
         self._o3d = o3d
+        v32 = np.asarray(vertices, np.float32)
         self.scene = o3d.t.geometry.RaycastingScene()
-        self.scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, np.float32)),
-                                 o3d.core.Tensor(np.asarray(faces, np.uint32)))
+        self.scene.add_triangles(o3d.core.Tensor(v32), o3d.core.Tensor(np.asarray(faces, np.uint32)))
+        # the mesh's bounding box (float32 as the scene holds it): a point outside it is outside
+        # the closed mesh, so only points inside the box need the (3-ray) occupancy query
+        self._lo, self._hi = v32.min(0), v32.max(0)
 
     def _t(self, p):
         return self._o3d.core.Tensor(np.ascontiguousarray(p, dtype=np.float32))
 
     def inside(self, p: np.ndarray) -> np.ndarray:
-        return self.scene.compute_occupancy(self._t(p), nsamples=3).numpy().astype(bool)
+        shape = np.shape(p)[:-1]
+        p32 = np.ascontiguousarray(p, dtype=np.float32).reshape(-1, 3)
+        near = np.flatnonzero(((p32 >= self._lo) & (p32 <= self._hi)).all(1))
+        out = np.zeros(len(p32), bool)
+        if len(near):
+            out[near] = self.scene.compute_occupancy(self._t(p32[near]), nsamples=3).numpy() > 0
+        return out.reshape(shape)
 
     def distance(self, p: np.ndarray) -> np.ndarray:
         return self.scene.compute_distance(self._t(p)).numpy().astype(np.float64)
