@@ -74,13 +74,10 @@ class FrameRecord:
 
     ``forces``: (T,) per-taxel force in layout order (calibration units, N for a force
     calibration) or None for a session without a glove; ``energies``: E, B, L_r, L_o, total
-    of the refinement (NaN where it did not run).
+    of the refinement (NaN where it did not run). The source indices and the skew come last,
+    with "unset" defaults: the pipeline fills them when it places the frame in a session.
     """
 
-    camera_index: int
-    glove_index: int
-    skew_ms: float
-    timestamp_s: float
     net: HandFrame
     refined: HandFrame
     object_vertices: np.ndarray
@@ -94,6 +91,10 @@ class FrameRecord:
     iterations: int
     net_ms: float
     refine_ms: float
+    camera_index: int = -1
+    glove_index: int = -1
+    skew_ms: float = float("nan")
+    timestamp_s: float = float("nan")
 
 
 def result_path(session_path: str | Path, out_dir: str | Path | None = None) -> Path:

@@ -88,31 +88,21 @@ def load_model(path: str | Path | None = None, config: ReconstructConfig | None 
 
 # ---- one frame ---------------------------------------------------------------------------------
 @dataclass
-class FrameResult:
-    """One reconstructed frame: what the writer stores (``record``) plus the raw network
-    prediction (``prediction``, recon.net.tracker.FramePrediction)."""
+class FrameResult(FrameRecord):
+    """One reconstructed frame: what the writer stores (a FrameRecord, placed in the session
+    by ``record``) plus the raw network prediction (``prediction``,
+    recon.net.tracker.FramePrediction)."""
 
-    net: HandFrame
-    refined: HandFrame
-    object_vertices: np.ndarray
-    object_faces: np.ndarray
-    contact: np.ndarray
-    taxels_net: np.ndarray
-    taxels_refined: np.ndarray
-    forces: np.ndarray | None
-    energies: dict
-    pairs: int
-    iterations: int
-    net_ms: float
-    refine_ms: float
     prediction: object = None
 
     def record(self, camera_index: int = -1, glove_index: int = -1, skew_ms: float = float("nan"),
                timestamp_s: float = float("nan")) -> FrameRecord:
-        d = {k: getattr(self, k) for k in FrameRecord.__dataclass_fields__
-             if k not in ("camera_index", "glove_index", "skew_ms", "timestamp_s")}
-        return FrameRecord(camera_index=camera_index, glove_index=glove_index, skew_ms=skew_ms,
-                           timestamp_s=timestamp_s, **d)
+        """The stored part, with the frame's source indices (cameras, glove), skew (ms) and
+        session time (s)."""
+        d = {k: getattr(self, k) for k in FrameRecord.__dataclass_fields__}
+        d.update(camera_index=camera_index, glove_index=glove_index, skew_ms=skew_ms,
+                 timestamp_s=timestamp_s)
+        return FrameRecord(**d)
 
 
 def _posed(model: Model, pose: np.ndarray, trans: np.ndarray):
