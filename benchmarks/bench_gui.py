@@ -35,7 +35,11 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 
-def measure(seconds: float, out_dir: Path, use_gl: bool | None) -> dict:
+def recording_demo_window(out_dir: Path, use_gl: bool | None, name: str, before_demo=None):
+    """The app's window with the demo devices (virtual glove, synthetic camera at 30 fps),
+    recording into ``out_dir`` as ``name``: (app, window, pump), where ``pump(cond, timeout)``
+    runs the event loop until ``cond()`` holds or ``timeout`` s pass and returns ``cond()``.
+    ``before_demo(window)``: settings applied before the devices start."""
     from PySide6 import QtCore
 
     from capture.gui.app import make_app
@@ -45,6 +49,8 @@ def measure(seconds: float, out_dir: Path, use_gl: bool | None) -> dict:
     w = MainWindow(sessions_dir=out_dir, refresh_hz=30.0, use_gl=use_gl)
     w.resize(1480, 900)
     w.show()
+    if before_demo is not None:
+        before_demo(w)
     w.start_demo("synthetic:30")
 
     def pump(cond, timeout):
@@ -56,10 +62,17 @@ def measure(seconds: float, out_dir: Path, use_gl: bool | None) -> dict:
 
     if not pump(lambda: w.hub.glove is not None and w.hub.camera is not None, 20):
         raise SystemExit("devices did not start")
-    w.recording.name.setText("bench")
+    w.recording.name.setText(name)
     w.recording.toggle()
     if not pump(lambda: w.recording.is_recording, 20):
         raise SystemExit("recording did not start")
+    return app, w, pump
+
+
+def measure(seconds: float, out_dir: Path, use_gl: bool | None) -> dict:
+    from PySide6 import QtCore
+
+    app, w, pump = recording_demo_window(out_dir, use_gl, "bench")
     pump(lambda: False, 1.0)  # settle
 
     # event-loop lag probe
@@ -146,34 +159,14 @@ def _cpu_s(pid: int) -> float:
 def measure_nearlive(seconds: float, out_dir: Path, model: str, model_desc: str) -> dict:
     """Recording at full rates (offscreen) with near-live on; see the module doc."""
     import numpy as np
-    from PySide6 import QtCore
 
-    from capture.gui.app import make_app
-    from capture.gui.main_window import MainWindow
+    def nearlive_on(w) -> None:
+        w.tabs.setCurrentWidget(w.recon)
+        w.recon.model_path = model
+        w.recon.nearlive_check.setChecked(True)
 
-    app = make_app()
-    w = MainWindow(sessions_dir=out_dir, refresh_hz=30.0, use_gl=False)
-    w.resize(1480, 900)
-    w.show()
-    w.tabs.setCurrentWidget(w.recon)
-    w.start_demo("synthetic:30")
+    app, w, pump = recording_demo_window(out_dir, False, "bench-nearlive", before_demo=nearlive_on)
     v = w.recon
-    v.model_path = model
-    v.nearlive_check.setChecked(True)
-
-    def pump(cond, timeout):
-        t_end = time.monotonic() + timeout
-        while not cond() and time.monotonic() < t_end:
-            app.processEvents(QtCore.QEventLoop.ProcessEventsFlag.AllEvents, 20)
-            time.sleep(0.002)
-        return cond()
-
-    if not pump(lambda: w.hub.glove is not None and w.hub.camera is not None, 20):
-        raise SystemExit("devices did not start")
-    w.recording.name.setText("bench-nearlive")
-    w.recording.toggle()
-    if not pump(lambda: w.recording.is_recording, 20):
-        raise SystemExit("recording did not start")
     if not pump(lambda: v.nearlive_frames >= 3, 120):
         raise SystemExit(f"near-live showed no frames: {v.latency_label.text()}")
     pump(lambda: False, 2.0)     # settle

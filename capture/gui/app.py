@@ -110,59 +110,85 @@ def run_app(demo: bool = False, screenshot: str | None = None, after: float = 2.
         os.environ["QT_QPA_PLATFORM"] = "offscreen"
     os.environ.setdefault("DEPTHAI_ENABLE_ANALYTICS_COLLECTION", "0")
     app = make_app()
-    from PySide6 import QtCore
 
     win = open_window(demo=demo, sessions_dir=sessions_dir, glove=glove, camera=camera,
                       refresh_hz=refresh_hz, size=size, oak_settings=oak_settings)
     result = {"code": 0}
     if screenshot:
-        out = Path(screenshot)
-
-        def shoot() -> None:
-            win.refresh()
-            app.processEvents()
-            try:
-                out.parent.mkdir(parents=True, exist_ok=True)
-                ok = win.grab_window().save(str(out))
-            except Exception as e:  # report, exit non-zero
-                print(f"capture gui: error: cannot save screenshot {out}: {e}", file=sys.stderr)
-                ok = False
-            if not ok:
-                print(f"capture gui: error: cannot save screenshot {out}", file=sys.stderr)
-                result["code"] = 1
-            else:
-                mode = "OpenGL" if win.cloud.use_gl else "2-D projection (no OpenGL context)"
-                print(f"screenshot saved to {out} ({win.width()}x{win.height()}, 3-D view: {mode})")
-            win.close()
-            app.quit()
-
-        # "after S seconds of live data": the clock starts once every device asked for delivers
-        # frames (or has failed), so slow device start-up does not eat into S.
-        wanted = [k for k, spec in (("glove", "emulated" if demo else glove),
-                                    ("camera", (camera or "synthetic") if demo else camera)) if spec]
-        t_start = time.monotonic()
-        state = {"ready_at": None}
-
-        def ready() -> bool:
-            for k in wanted:
-                dev = getattr(win.hub, k)
-                if win.hub.pending[k] or (dev is not None and dev.latest() is None):
-                    return False
-            return True
-
-        def poll() -> None:
-            now = time.monotonic()
-            if state["ready_at"] is None and (ready() or now - t_start > SCREENSHOT_WAIT_S):
-                state["ready_at"] = now
-            if state["ready_at"] is not None and now - state["ready_at"] >= after:
-                poller.stop()
-                shoot()
-
-        poller = QtCore.QTimer()
-        poller.timeout.connect(poll)
-        poller.start(50)
+        wanted = wanted_devices(demo, glove, camera)
+        result = schedule_screenshot(app, win, Path(screenshot), after,
+                                     ready=lambda: devices_ready(win, wanted))
     code = app.exec()
     return result["code"] or int(code or 0)
+
+
+def wanted_devices(demo: bool, glove: str | None, camera: str | None) -> list[str]:
+    """The hub's devices ("glove", "camera") a start with these options connects."""
+    return [k for k, spec in (("glove", "emulated" if demo else glove),
+                              ("camera", (camera or "synthetic") if demo else camera)) if spec]
+
+
+def devices_ready(win, wanted: list[str]) -> bool:
+    """Every wanted device delivers frames or has failed (none is still connecting)."""
+    for k in wanted:
+        dev = getattr(win.hub, k)
+        if win.hub.pending[k] or (dev is not None and dev.latest() is None):
+            return False
+    return True
+
+
+def schedule_screenshot(app, win, out: Path, after: float, *, ready,
+                        wait_s: float = SCREENSHOT_WAIT_S, describe=None, check=None) -> dict:
+    """Save ``win`` to ``out`` (PNG) ``after`` seconds once ``ready()`` holds (or ``wait_s``
+    seconds have passed), print where, close the window and quit ``app``.
+
+    The clock starts at readiness ("after S seconds of live data"), so slow device start-up
+    does not eat into S. ``describe()``: text appended to the saved line; ``check()``: called
+    just before the shot, returns False when what should be on screen is not (the exit code
+    becomes 1, the picture is still saved). Returns the dict whose "code" is the exit code
+    (it also holds the timer: keep it until the event loop ends)."""
+    from PySide6 import QtCore
+
+    result = {"code": 0}
+
+    def shoot() -> None:
+        win.refresh()
+        app.processEvents()
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            ok = win.grab_window().save(str(out))
+        except Exception as e:  # report, exit non-zero
+            print(f"capture gui: error: cannot save screenshot {out}: {e}", file=sys.stderr)
+            ok = False
+        if not ok:
+            print(f"capture gui: error: cannot save screenshot {out}", file=sys.stderr)
+            result["code"] = 1
+        else:
+            mode = "OpenGL" if win.cloud.use_gl else "2-D projection (no OpenGL context)"
+            extra = describe() if describe is not None else ""
+            print(f"screenshot saved to {out} ({win.width()}x{win.height()}, 3-D view: "
+                  f"{mode}{extra})")
+        win.close()
+        app.quit()
+
+    t_start = time.monotonic()
+    state = {"ready_at": None}
+
+    def poll() -> None:
+        now = time.monotonic()
+        if state["ready_at"] is None and (ready() or now - t_start > wait_s):
+            state["ready_at"] = now
+        if state["ready_at"] is not None and now - state["ready_at"] >= after:
+            poller.stop()
+            if check is not None and not check():
+                result["code"] = 1
+            shoot()
+
+    poller = QtCore.QTimer()
+    poller.timeout.connect(poll)
+    poller.start(50)
+    result["timer"] = poller
+    return result
 
 
 def build_parser(p: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:

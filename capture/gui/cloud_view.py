@@ -50,8 +50,9 @@ the raster backing store (30 Hz there). ``QWidget.grab()`` does not see native c
 so screenshots paint ``grab_gl()`` over the container (MainWindow.grab_window)."""
 
 
-def make_gl_view():
-    """A pyqtgraph GL view: a QOpenGLWindow (see GL_IN_WINDOW) or the stock GLViewWidget."""
+def make_gl_view(share=None):
+    """A pyqtgraph GL view: a QOpenGLWindow (see GL_IN_WINDOW) or the stock GLViewWidget.
+    ``share``: a QOpenGLContext whose share group the window's context joins (None: its own)."""
     import pyqtgraph.opengl as gl
 
     if not GL_IN_WINDOW:
@@ -72,7 +73,7 @@ def make_gl_view():
                 return
             super().keyPressEvent(ev)
 
-    return GLViewWindow()
+    return GLViewWindow() if share is None else GLViewWindow(share)
 
 
 def frame_points(frame) -> np.ndarray:

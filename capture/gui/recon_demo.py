@@ -16,7 +16,6 @@ from __future__ import annotations
 import shutil
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 TABS = ("views", "sessions", "reconstruction", "calibration")
@@ -111,14 +110,14 @@ def run_app_on_tab(tab: str = "views", demo: bool = False, screenshot: str | Non
     Reconstruction tab shows at start. Returns the exit code."""
     import os
 
-    from .app import SCREENSHOT_WAIT_S, make_app, needs_offscreen, open_window
+    from .app import (SCREENSHOT_WAIT_S, devices_ready, make_app, needs_offscreen, open_window,
+                      schedule_screenshot, wanted_devices)
 
     if tab not in TABS:
         raise ValueError(f"--tab must be one of {', '.join(TABS)}")
     if needs_offscreen(bool(screenshot)):
         os.environ["QT_QPA_PLATFORM"] = "offscreen"
     app = make_app()
-    from PySide6 import QtCore
 
     def settings(win) -> None:
         if model:
@@ -140,65 +139,32 @@ def run_app_on_tab(tab: str = "views", demo: bool = False, screenshot: str | Non
         win.recon.error.connect(lambda title, text: failed.update(msg=text.splitlines()[-1]))
         win.open_reconstruction(open_path)
     if screenshot:
-        out = Path(screenshot)
-
-        def shoot() -> None:
-            win.refresh()
-            app.processEvents()
-            try:
-                out.parent.mkdir(parents=True, exist_ok=True)
-                ok = win.grab_window().save(str(out))
-            except Exception as e:
-                print(f"capture gui: error: cannot save screenshot {out}: {e}", file=sys.stderr)
-                ok = False
-            if not ok:
-                print(f"capture gui: error: cannot save screenshot {out}", file=sys.stderr)
-                result["code"] = 1
-            else:
-                mode = "OpenGL" if win.cloud.use_gl else "2-D projection (no OpenGL context)"
-                extra = ""
-                if tab == "reconstruction":
-                    d = win.recon.data
-                    extra = (f", reconstruction: {d.frames} frame(s) of {d.session_path.name}"
-                             if d is not None else ", reconstruction: none shown")
-                print(f"screenshot saved to {out} ({win.width()}x{win.height()}, 3-D view: "
-                      f"{mode}{extra})")
-            win.close()
-            app.quit()
-
-        wanted = [k for k, spec in (("glove", "emulated" if demo else glove),
-                                    ("camera", (camera or "synthetic") if demo else camera)) if spec]
-        t_start = time.monotonic()
-        state = {"ready_at": None}
+        wanted = wanted_devices(demo, glove, camera)
 
         def ready() -> bool:
-            if wait_recon:
-                if failed["msg"] is not None:
-                    return True
-                d = win.recon.data
-                return d is not None and d.frames > 0 and win.recon.view_after.frames_drawn > 0
-            for k in wanted:
-                dev = getattr(win.hub, k)
-                if win.hub.pending[k] or (dev is not None and dev.latest() is None):
-                    return False
+            if not wait_recon:
+                return devices_ready(win, wanted)
+            if failed["msg"] is not None:
+                return True
+            d = win.recon.data
+            return d is not None and d.frames > 0 and win.recon.view_after.frames_drawn > 0
+
+        def describe() -> str:
+            if tab != "reconstruction":
+                return ""
+            d = win.recon.data
+            return (f", reconstruction: {d.frames} frame(s) of {d.session_path.name}"
+                    if d is not None else ", reconstruction: none shown")
+
+        def check() -> bool:
+            if wait_recon and (failed["msg"] is not None or win.recon.data is None):
+                print("capture gui: error: the Reconstruction tab showed no frame"
+                      + (f" ({failed['msg']})" if failed["msg"] else ""), file=sys.stderr)
+                return False
             return True
 
-        limit = RECON_WAIT_S if wait_recon else SCREENSHOT_WAIT_S
-
-        def poll() -> None:
-            now = time.monotonic()
-            if state["ready_at"] is None and (ready() or now - t_start > limit):
-                state["ready_at"] = now
-            if state["ready_at"] is not None and now - state["ready_at"] >= after:
-                poller.stop()
-                if wait_recon and (failed["msg"] is not None or win.recon.data is None):
-                    print("capture gui: error: the Reconstruction tab showed no frame"
-                          + (f" ({failed['msg']})" if failed["msg"] else ""), file=sys.stderr)
-                    result["code"] = 1
-                shoot()
-
-        poller = QtCore.QTimer()
-        poller.timeout.connect(poll)
-        poller.start(50)
+        result = schedule_screenshot(app, win, Path(screenshot), after, ready=ready,
+                                     wait_s=RECON_WAIT_S if wait_recon else SCREENSHOT_WAIT_S,
+                                     describe=describe, check=check)
     code = app.exec()
     return result["code"] or int(code or 0)

@@ -14,7 +14,7 @@ import numpy as np
 import pyqtgraph as pg
 from PySide6 import QtCore, QtGui, QtWidgets
 
-from .cloud_view import GL_IN_WINDOW, depth_colors, gl_available, make_gl_view, subsample
+from .cloud_view import depth_colors, gl_available, make_gl_view, subsample
 
 MESH_COLORS = {   # RGBA 0..1
     "hand": (0.95, 0.72, 0.58, 1.0),          # refined hand: skin
@@ -35,19 +35,7 @@ def make_shared_gl_view():
     starts). pyqtgraph caches compiled shader programs per item class, not per context: two GL
     views with unshared contexts draw with each other's program ids and fail ("invalid
     value"), so every GL view of the app must be in one share group."""
-    share = QtGui.QOpenGLContext.globalShareContext()
-    if share is None or not GL_IN_WINDOW:
-        return make_gl_view()
-    from PySide6 import QtOpenGL
-    from pyqtgraph.opengl.GLViewWidget import GLViewMixin
-
-    class SharedGLViewWindow(GLViewMixin, QtOpenGL.QOpenGLWindow):
-        key_handler = None
-
-        def devicePixelRatioF(self) -> float:
-            return float(self.devicePixelRatio())
-
-    return SharedGLViewWindow(share)
+    return make_gl_view(QtGui.QOpenGLContext.globalShareContext())
 
 
 @dataclass
