@@ -32,8 +32,14 @@ install: $(STAMP)
 demo: install
 	$(VENV)/bin/capture demo
 
+# The suite in two parts: the bulk on TEST_WORKERS processes (whole files per worker, so
+# module fixtures are built once), then the timing-sensitive tests (marker `serial`) alone.
+TEST_WORKERS ?= 2
 test: install
-	$(VPY) -m pytest -q -p no:cacheprovider
+	@rc=0; \
+	$(VPY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not serial" || rc=$$?; \
+	$(VPY) -m pytest -q -m serial || rc=$$?; \
+	exit $$rc
 
 bench: install
 	$(VPY) benchmarks/run_all.py

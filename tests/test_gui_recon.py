@@ -187,6 +187,7 @@ def _nice_of(pid: int) -> int:
     return int(stat[stat.rindex(")") + 2:].split()[16])     # field 19: nice
 
 
+@pytest.mark.serial     # a latency bound: run alone, not beside another test
 def test_nearlive_while_recording(qtbot, window, tmp_path, sim_session):
     """Virtual glove (40 Hz, pty) + a replay camera of the simulated session (30 fps, looped)
     recorded by the app with near-live on: frames come back with their latency, the worker runs

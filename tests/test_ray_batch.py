@@ -11,6 +11,9 @@ from helpers import recon_data as R
 from recon.reconstruct import batch
 from sessions.reconstruction import open_reconstruction
 
+# a Ray instance takes both cores and its own worker processes: run alone
+pytestmark = pytest.mark.serial
+
 
 @pytest.fixture(scope="module")
 def ray_local():

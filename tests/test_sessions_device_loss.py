@@ -2,8 +2,8 @@
 lost device is retried and recorded again after it comes back."""
 from __future__ import annotations
 
-
 import numpy as np
+import pytest
 
 from drivers.device import DeviceLost, DeviceNotFound
 from drivers.sources import open_glove
@@ -11,6 +11,9 @@ from drivers.glove_patterns import read_stamp
 from drivers.replay import SyntheticCamera
 from drivers.virtual_glove import VirtualGloveConfig
 from sessions import Recorder, RecorderConfig, Session
+
+# frame counts over wall-clock windows: run alone, not beside another test
+pytestmark = pytest.mark.serial
 
 
 class FlakyCamera(SyntheticCamera):

@@ -14,6 +14,9 @@ from helpers import REPO
 
 BENCH = REPO / "benchmarks" / "bench_record.py"
 
+# a real-rate recording with timed faults: run alone, not beside another test
+pytestmark = pytest.mark.serial
+
 
 @pytest.fixture(scope="module")
 def soak_report():
