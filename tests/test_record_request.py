@@ -66,7 +66,9 @@ def test_record_session_owned_devices(tmp_path):
     res = record_session(req, on_start=started.append, on_status=statuses.append)
     assert res.ok and res.path == out and out.exists() and res.frames > 0
     assert len(started) == 1 and isinstance(started[0], Recording)
-    assert statuses and statuses[-1].state in ("recording", "stopping")
+    # polled while recording; the last poll may land just after the recorder finished
+    assert statuses and statuses[0].state == "recording"
+    assert {st.state for st in statuses} <= {"recording", "stopping", "stopped"}
     assert res.status.state == "stopped"
     with Session(out) as s:
         assert s.metadata == {"subject": "s02", "object": "cup", "custom": {"k": 1}}
