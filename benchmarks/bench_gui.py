@@ -171,9 +171,13 @@ def measure_nearlive(seconds: float, out_dir: Path, model: str, model_desc: str)
         raise SystemExit(f"near-live showed no frames: {v.latency_label.text()}")
     pump(lambda: False, 2.0)     # settle
     v.nearlive_latency_s.clear()
-    done_lat = []
-    v.nearlive.message.connect(lambda kind, p: done_lat.append((p["t_done_ns"] - p["t_frame_ns"]) / 1e9)
-                               if kind == "frame" else None)
+    done_lat, stage_ms = [], []
+
+    def on_message(kind, p) -> None:
+        if kind == "frame":
+            done_lat.append((p["t_done_ns"] - p["t_frame_ns"]) / 1e9)
+            stage_ms.append((p["net_ms"], p["refine_ms"]))
+    v.nearlive.message.connect(on_message)
     f0, sk0 = v.nearlive_frames, v.nearlive_skipped
     w.clock.durations_s.clear()
     w.clock.ticks.clear()
@@ -193,6 +197,9 @@ def measure_nearlive(seconds: float, out_dir: Path, model: str, model_desc: str)
            "worker_latency_s_p95": round(float(np.percentile(done_lat, 95)), 3) if done_lat else None,
            "recon_fps": round(frames / elapsed, 2), "frames_skipped": v.nearlive_skipped - sk0,
            "worker_cpu_pct": round(100 * cpu / elapsed, 1), "worker_nice": nice,
+           # the worker's own stage times: what a frame costs it beside the app and recorder
+           "worker_net_ms_median": round(float(np.nanmedian([a for a, _ in stage_ms])), 1) if stage_ms else None,
+           "worker_refine_ms_median": round(float(np.nanmedian([b for _, b in stage_ms])), 1) if stage_ms else None,
            "refresh_hz": round((len(ticks) - 1) / max(ticks[-1] - ticks[0], 1e-9), 1) if len(ticks) > 1 else 0.0}
     w.recording.toggle()
     pump(lambda: not w.recording.is_recording and not w.recording._busy, 30)
@@ -216,7 +223,8 @@ def show_nearlive(res: dict) -> None:
     ok = "ok" if res["recon_fps"] >= 5 else "BELOW TARGET"
     print(f"  reconstructed         {res['recon_fps']} frames/s   (target >= 5: {ok}); "
           f"{res['frames_skipped']} newer frames skipped")
-    print(f"  worker                nice {res['worker_nice']}, {res['worker_cpu_pct']} % of one core")
+    print(f"  worker                nice {res['worker_nice']}, {res['worker_cpu_pct']} % of one core; "
+          f"per frame: network {res['worker_net_ms_median']} ms, refinement {res['worker_refine_ms_median']} ms (medians)")
     print(f"  view refresh          {res['refresh_hz']} Hz")
     drops = res["recorder_dropped"]
     ok = "ok" if drops is not None and not any(drops.values()) else "DROPS"

@@ -10,6 +10,11 @@ from dataclasses import asdict, dataclass, field
 from .writer import WriterConfig
 
 
+LIVE_READER_FLUSH_INTERVAL_S = 0.1
+"""Flush cadence of a recording that is followed live (the GUI's near-live reconstruction): a
+reader sees new frames only after a flush, so the default 0.25 s would cap it at 4 frames/s."""
+
+
 @dataclass
 class RecorderConfig:
     """Recorder settings (stored in the session's config attribute). Times in seconds."""

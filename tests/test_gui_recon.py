@@ -18,7 +18,9 @@ import pytest
 import PySide6  # noqa: F401  (a declared dependency: a broken install must fail, not skip)
 from PySide6 import QtCore
 
+from capture.gui.recon_view import NEARLIVE_STREAM_ITERATIONS
 from helpers import recon_data as R
+from sessions.record_types import LIVE_READER_FLUSH_INTERVAL_S
 
 pytestmark = pytest.mark.gui
 FRAMES = R.FRAMES
@@ -232,8 +234,17 @@ def test_nearlive_while_recording(qtbot, window, tmp_path, sim_session):
     with Session(tmp_path / "nearlive.h5") as s:
         assert len(s.glove) > 40 and len(s.camera) > 30
         assert np.array_equal(np.diff(s.glove.seq), np.ones(len(s.glove) - 1))
+        # a file followed live is flushed often enough for the reader to keep up
+        assert s.config["recorder"]["flush_interval_s"] == LIVE_READER_FLUSH_INTERVAL_S
+    # the near-live worker's refinement is the light streaming preset; the rest as configured
+    cfg = v.nearlive_config
+    assert cfg["force_opt"]["stream_iterations"] == NEARLIVE_STREAM_ITERATIONS
+    assert cfg["ik_iterations"] == 2
     assert not w.messages
     cam.close()
+    # without near-live the recorder keeps its default flush cadence
+    v.nearlive_check.setChecked(False)
+    assert w.recording.followed_live is False
 
 
 def test_screenshot_of_the_reconstruction_tab(reconstructed, tmp_path):

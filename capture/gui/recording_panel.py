@@ -18,6 +18,7 @@ from pathlib import Path
 from PySide6 import QtCore, QtWidgets
 
 from sessions.record import RecordDevices, RecordRequest, Recording
+from sessions.record_types import LIVE_READER_FLUSH_INTERVAL_S, RecorderConfig
 
 from .workers import run_in_background
 
@@ -52,6 +53,7 @@ class RecordingPanel(QtWidgets.QGroupBox):
         self.last_path: Path | None = None
         self.last_status = None
         self._busy = False
+        self.followed_live = False      # a live reader (near-live) follows the file: flush often
 
         self.name = QtWidgets.QLineEdit()
         self.name.setPlaceholderText("(UTC time stamp)")
@@ -162,9 +164,12 @@ class RecordingPanel(QtWidgets.QGroupBox):
         self._busy = True
         self._update_buttons()
 
+        recorder = (RecorderConfig(flush_interval_s=LIVE_READER_FLUSH_INTERVAL_S)
+                    if self.followed_live else RecorderConfig())
+
         def work(task):
             req = RecordRequest(out=path, glove=glove_spec, camera=camera_spec, metadata=meta,
-                                calibration=calib)
+                                calibration=calib, recorder=recorder)
             return Recording(req, RecordDevices.borrowed(glove, camera)).start()
 
         def done(rec):
