@@ -68,10 +68,10 @@ class HotHandForward:
         R /= np.maximum(R.sum(1, keepdims=True), 1)
         C = R @ Ct
         self._kp_w = torch.as_tensor(C @ W)                                   # (22, 16)
-        self._kp_P = torch.as_tensor(np.einsum("jv,vb,vk->jbk", C, W, v0))   # (22, 16, 3)
+        self._kp_P = torch.as_tensor(np.einsum("jv,vb,vk->jbk", C, W, v0, optimize=True))   # (22, 16, 3)
         # the same basis per taxel, for contact keypoints (force-weighted taxel centroids)
         self._tx_w = torch.as_tensor(Ct @ W)                                  # (T, 16)
-        self._tx_P = torch.as_tensor(np.einsum("tv,vb,vk->tbk", Ct, W, v0))  # (T, 16, 3)
+        self._tx_P = torch.as_tensor(np.einsum("tv,vb,vk->tbk", Ct, W, v0, optimize=True))  # (T, 16, 3)
         self.taxel_region = torch.as_tensor(reg)
         self.limit_frames = f64(model.joint_limits.frames).numpy()            # (16, 3, 3)
         self.twist_axes = torch.as_tensor(self.limit_frames[1:, 0].copy())    # (15, 3)
