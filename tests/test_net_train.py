@@ -48,3 +48,37 @@ def test_capture_train_command(sim, tmp_path):
     bad = run_capture("train", "--data", str(tmp_path / "nothing"), "--config", "tiny",
                       "--out", str(tmp_path / "x"), "--quiet")
     assert_one_line_error(bad)
+
+
+def test_fine_tune_from_a_checkpoint_at_a_scaled_rate(sim, tmp_path):
+    """--init: the weights of another run, a fresh Adam at lr x lr_scale, epochs counting on."""
+    import torch
+
+    from recon.net.checkpoint import load_checkpoint
+    from recon.net.train import _adam
+
+    base = train(TrainConfig(str(sim), str(tmp_path / "base"), _net(), epochs=1, seed=1, **FAST))
+    ck = str(base.checkpoint)
+    fine = train(TrainConfig(str(sim), str(tmp_path / "fine"), _net(), epochs=2, seed=1, init=ck,
+                             lr_scale=0.25, **FAST))
+    assert [r["epoch"] for r in fine.history] == [1, 2]
+    rows = list(csv.DictReader(open(tmp_path / "fine" / "log.csv")))
+    assert [int(r["epoch"]) for r in rows] == [2]            # this run's epochs only
+    net, meta, _ = load_checkpoint(fine.checkpoint)
+    assert meta["epoch"] == 2 and meta["train"]["init"] == ck and meta["train"]["lr_scale"] == 0.25
+    # the scaled rate, and other weights after the second epoch than resuming the base run
+    # (its Adam state at the full rate; the epoch's loss itself is taken before the updates)
+    opt = _adam(net, net.cfg, 0.25)
+    assert [g["lr"] for g in opt.param_groups] == pytest.approx(
+        [net.cfg.lr * 0.25, net.cfg.lr * 0.25 * net.cfg.hand_lr_scale])
+    resumed = train(TrainConfig(str(sim), str(tmp_path / "base"), _net(), epochs=2, seed=1,
+                                resume=True, **FAST))
+    w_fine = torch.cat([p.flatten() for p in net.parameters()])
+    w_res = torch.cat([p.flatten() for p in load_checkpoint(resumed.checkpoint)[0].parameters()])
+    assert not torch.allclose(w_fine, w_res)
+    with pytest.raises(ValueError, match="epochs must be larger"):
+        train(TrainConfig(str(sim), str(tmp_path / "again"), _net(), epochs=1, seed=1, init=ck, **FAST))
+    with pytest.raises(ValueError, match="no such checkpoint"):
+        TrainConfig(str(sim), str(tmp_path), _net(), init=str(tmp_path / "none.safetensors"))
+    with pytest.raises(ValueError, match="lr_scale"):
+        TrainConfig(str(sim), str(tmp_path), _net(), lr_scale=0.0)

@@ -22,6 +22,8 @@ examples:
   capture train --data data/hot-sim --config cpu --epochs 20 --out runs/cpu
   capture train --data data/hot-sim --config cpu --epochs 20 --out runs/cpu --resume
   capture train --data sim-a --data sim-b --val-data sim-val --config cpu --threads 1
+  capture train --data sim-a --val-data sim-val --init runs/cpu/last.safetensors --lr-scale 0.2 \
+      --epochs 17 --out runs/cpu-fine
 """
 
 
@@ -39,6 +41,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="runs/net", help="run directory (default runs/net)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.safetensors")
     p.add_argument("--seed", type=integer(min=0), default=0, help="random seed (default 0)")
+    p.add_argument("--init", metavar="CKPT", default=None,
+                   help="start from this checkpoint's weights (same --config) with a fresh Adam; "
+                        "epochs count on from its epoch")
+    p.add_argument("--lr-scale", type=float, default=1.0, metavar="X",
+                   help="multiply the config's learning rates (e.g. 0.2 to fine-tune --init)")
     p.add_argument("--max-sequences", type=integer(min=1), default=None,
                    help="use at most this many sequences per split")
     p.add_argument("--threads", type=integer(min=1), default=None, help="torch threads")
@@ -55,7 +62,8 @@ def run(args: argparse.Namespace) -> int:
         cfg = TrainConfig(data=data, out=args.out, net=args.config, epochs=args.epochs,
                           seed=args.seed, resume=args.resume, max_sequences=args.max_sequences,
                           threads=args.threads, val_data=args.val_data,
-                          augment=None if args.no_augment else {}, val_every=args.val_every)
+                          augment=None if args.no_augment else {}, val_every=args.val_every,
+                          init=args.init, lr_scale=args.lr_scale)
     except ValueError as e:
         raise CommandError(str(e)) from None
     from tqdm import tqdm

@@ -59,10 +59,20 @@ class TrainConfig:
     val_sequences: int = 3
     val_frames: int = 4
     error_model: bool = True
+    init: str | None = None
+    """Start from this checkpoint's weights (its net config must be this run's) with a fresh
+    Adam; epochs count on from its epoch (``epochs`` is the last epoch, as with ``resume``)."""
+    lr_scale: float = 1.0
+    """Multiplies the net config's learning rates for this run (e.g. 0.2 to fine-tune ``init``
+    at a decayed rate); the net config itself is unchanged."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.epochs, int) or self.epochs < 1:
             raise ValueError("epochs must be an integer >= 1")
+        if not (isinstance(self.lr_scale, (int, float)) and 0 < self.lr_scale <= 10):
+            raise ValueError("lr_scale must be in (0, 10]")
+        if self.init is not None and not Path(self.init).is_file():
+            raise ValueError(f"{self.init}: no such checkpoint to start from")
         if not isinstance(self.val_every, int) or self.val_every < 1:
             raise ValueError("val_every must be an integer >= 1")
         if self.augment is not None:
@@ -84,13 +94,14 @@ class TrainResult:
     checkpoint: Path | None = None
 
 
-def _adam(net: TrackingNet, cfg: NetConfig) -> torch.optim.Adam:
-    """Adam at cfg.lr, the hand decoder at cfg.lr * cfg.hand_lr_scale."""
+def _adam(net: TrackingNet, cfg: NetConfig, scale: float = 1.0) -> torch.optim.Adam:
+    """Adam at cfg.lr, the hand decoder at cfg.lr * cfg.hand_lr_scale (both x ``scale``)."""
     hand = {id(p) for p in net.hand.parameters()}
     rest = [p for p in net.parameters() if id(p) not in hand]
+    lr = cfg.lr * scale
     return torch.optim.Adam([{"params": rest},
                              {"params": list(net.hand.parameters()),
-                              "lr": cfg.lr * cfg.hand_lr_scale}], lr=cfg.lr)
+                              "lr": lr * cfg.hand_lr_scale}], lr=lr)
 
 
 def _opt_state(opt: torch.optim.Adam, params) -> dict:
@@ -140,17 +151,22 @@ def train(cfg: TrainConfig, progress=None) -> TrainResult:
     torch.manual_seed(cfg.seed)
     net = TrackingNet(ncfg)
     params = list(net.parameters())
-    opt = _adam(net, ncfg)
+    opt = _adam(net, ncfg, cfg.lr_scale)
     history, start = [], 0
-    if cfg.resume and last.is_file():
-        net, meta, extra = load_checkpoint(last)
+    resuming = cfg.resume and last.is_file()
+    if resuming or cfg.init is not None:
+        src = last if resuming else Path(cfg.init)
+        net, meta, extra = load_checkpoint(src)
         if net.cfg != ncfg:
-            raise ValueError(f"{last}: the checkpoint's net config differs from --config")
+            raise ValueError(f"{src}: the checkpoint's net config differs from --config")
         net.train()
         params = list(net.parameters())
-        opt = _adam(net, ncfg)
-        _load_opt_state(opt, params, extra)
-        history, start = meta["history"], int(meta["epoch"])
+        opt = _adam(net, ncfg, cfg.lr_scale)
+        if resuming:
+            _load_opt_state(opt, params, extra)
+        history, start = list(meta.get("history", [])), int(meta["epoch"])
+        if start >= cfg.epochs:
+            raise ValueError(f"{src} is at epoch {start}: --epochs must be larger to train on")
     net.train()
     sample = SampleConfig(seed=cfg.seed)
     aug = Augment(**cfg.augment) if cfg.augment is not None else None
