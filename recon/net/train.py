@@ -165,7 +165,7 @@ def train(cfg: TrainConfig, progress=None) -> TrainResult:
         if resuming:
             _load_opt_state(opt, params, extra)
         history, start = list(meta.get("history", [])), int(meta["epoch"])
-        if start >= cfg.epochs:
+        if not resuming and start >= cfg.epochs:     # (a finished run resumed: only the error model)
             raise ValueError(f"{src} is at epoch {start}: --epochs must be larger to train on")
     net.train()
     sample = SampleConfig(seed=cfg.seed)
