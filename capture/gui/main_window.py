@@ -90,9 +90,6 @@ class MainWindow(QtWidgets.QMainWindow):
         # Near-live follows the file being written (the recorder's .partial, SWMR).
         self.recording.started.connect(self._recording_started)
         self.recording.stopped.connect(lambda path: self.recon.nearlive_stop())
-        self.recon.nearlive_check.toggled.connect(
-            lambda on: setattr(self.recording, "followed_live", bool(on)))
-        self.recording.followed_live = self.recon.nearlive_check.isChecked()
         left = QtWidgets.QWidget()
         ll = QtWidgets.QVBoxLayout(left)
         ll.setContentsMargins(0, 0, 0, 0)

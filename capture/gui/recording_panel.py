@@ -53,7 +53,6 @@ class RecordingPanel(QtWidgets.QGroupBox):
         self.last_path: Path | None = None
         self.last_status = None
         self._busy = False
-        self.followed_live = False      # a live reader (near-live) follows the file: flush often
 
         self.name = QtWidgets.QLineEdit()
         self.name.setPlaceholderText("(UTC time stamp)")
@@ -142,6 +141,12 @@ class RecordingPanel(QtWidgets.QGroupBox):
             self.stop()
         else:
             self.start()
+
+    @property
+    def followed_live(self) -> bool:
+        """Near-live will follow the file (the Reconstruction tab's switch): flush it often."""
+        recon = getattr(self.window, "recon", None)
+        return recon is not None and recon.nearlive_check.isChecked()
 
     def start(self):
         """Start recording the connected devices into folder/name.h5 (in the background)."""
