@@ -21,10 +21,14 @@ import copy
 import weakref
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
+from recon.hand.keypoint_kinematics import KeypointKinematics
 from recon.hand.skeleton import FINGER_JOINTS, TIP_PARENTS
 from recon.hand.skinning import axis_angle_to_matrix
+
+from .lbfgs import minimize
 
 PALM = (0, 1, 4, 7, 10, 13)
 """Keypoints rigid with the root: wrist, index/middle/little/ring MCP, thumb CMC."""
@@ -185,24 +189,24 @@ def solve(hand, joints: torch.Tensor, shape=None, iterations: int = 30,
     else:
         pose = torch.as_tensor(init[0], dtype=torch.float64).reshape(-1, 48).clone()
         trans = torch.as_tensor(init[1], dtype=torch.float64).reshape(-1, 3).clone()
+    kin = KeypointKinematics(h64, shape)
+    goal = target.numpy()
+    B = goal.shape[0]
     if iterations > 0:
-        pose = pose.clone().requires_grad_(True)
-        trans = trans.clone().requires_grad_(True)
-        opt = torch.optim.LBFGS([pose, trans], lr=1.0, max_iter=iterations,
-                                tolerance_grad=1e-12, tolerance_change=1e-15,
-                                line_search_fn="strong_wolfe")
-
-        def closure():
-            opt.zero_grad()
-            out = h64.forward(pose, trans, shape, with_mesh=False, with_taxels=False)
-            loss = 0.5 * ((out.joints - target) ** 2).sum() + limit_weight * h64.limit_loss(pose).sum()
-            loss.backward()
-            return loss
-        opt.step(closure)
-        pose, trans = pose.detach(), trans.detach()
-    out = h64.forward(pose, trans, shape, with_mesh=False, with_taxels=False)
-    err = (out.joints - target).norm(dim=-1).mean(-1)
-    return IKResult(pose, trans, out.joints, err)
+        def fg(x):
+            # loss and gradient written out in numpy (keypoint_kinematics), minimised by a numpy
+            # port of torch's L-BFGS (lbfgs): the iterates torch.optim.LBFGS gives through
+            # autograd of HandModel.forward, at a fifth of the cost per solve
+            loss, gp, gt, _ = kin.loss_grad(x[:48 * B].reshape(B, 48), x[48 * B:].reshape(B, 3),
+                                            goal, limit_weight)
+            return loss, np.concatenate([gp.ravel(), gt.ravel()])
+        x = minimize(fg, np.concatenate([pose.numpy().ravel(), trans.numpy().ravel()]),
+                     max_iter=iterations, tolerance_grad=1e-12, tolerance_change=1e-15)
+        pose = torch.from_numpy(x[:48 * B].reshape(B, 48).copy())
+        trans = torch.from_numpy(x[48 * B:].reshape(B, 3).copy())
+    joints = torch.from_numpy(kin.joints(pose.numpy(), trans.numpy()))
+    err = (joints - target).norm(dim=-1).mean(-1)
+    return IKResult(pose, trans, joints, err)
 
 
 _CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
