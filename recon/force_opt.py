@@ -518,6 +518,13 @@ def refine(hand: PoseForward, pose0, trans0, objects: ObjectBatch, forces=None,
             torch.set_num_threads(old_threads)
 
 
+def warm_up() -> None:
+    """Pay now what the process's first ``refine`` would: constructing the first torch optimiser
+    imports ``torch._dynamo`` (~2.6 s on the 2-core development machine). A near-live worker
+    calls this before it reports ready, so its first frame is not seconds late."""
+    torch.optim.Adam([torch.zeros(1, requires_grad=True)])
+
+
 def _as_tensor(x, dtype, shape_tail, name):
     t = torch.as_tensor(np.asarray(x, dtype=np.float64), dtype=dtype)
     if t.ndim == 1:

@@ -206,3 +206,20 @@ def test_config_is_checked():
     assert ReconstructConfig.from_dict(c.to_dict()) == c
     import json
     assert ReconstructConfig.from_dict(json.loads(json.dumps(c.to_dict()))).same_run(c)
+
+
+def test_workspace_crop_mask():
+    """``in_box`` (the per-frame crop) gives the plain numpy mask, NaN and inf included, with
+    finite and with infinite bounds."""
+    from recon.reconstruct.frames import in_box
+    rng = np.random.default_rng(0)
+    p = rng.uniform(-1, 1, (5000, 3))
+    p[rng.integers(0, 5000, 50), rng.integers(0, 3, 50)] = np.nan
+    p[rng.integers(0, 5000, 50), rng.integers(0, 3, 50)] = np.inf
+    p[rng.integers(0, 5000, 50), rng.integers(0, 3, 50)] = -np.inf
+    p[:10] = [0.5, 0.5, 0.5]                            # on the boundary: kept
+    for lo, hi in (((-0.5, -0.4, -0.3), (0.5, 0.6, 0.5)),
+                   ((-np.inf, -0.4, -0.3), (0.5, np.inf, 0.5))):
+        ref = np.all((p >= lo) & (p <= hi), axis=1) & np.isfinite(p).all(1)
+        got = in_box(p, lo, hi)
+        assert np.array_equal(got, ref) and 100 < got.sum() < 5000 and got[:10].all()

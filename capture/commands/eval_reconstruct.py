@@ -20,7 +20,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--model", metavar="PATH", help="tracking-net checkpoint (default: the shipped one)")
     p.add_argument("--max-sequences", type=integer(min=1), metavar="N")
     p.add_argument("--max-frames", type=integer(min=1), metavar="N", help="frames per sequence")
-    p.add_argument("--chunk", type=integer(min=1), default=16, help="frames refined per batch")
+    p.add_argument("--chunk", type=integer(min=1),
+                   help="frames refined per batch (default: ReconstructConfig's)")
     p.add_argument("--iou-samples", type=integer(min=100_000), default=100_000)
     p.add_argument("--json", action="store_true",
                    help='one JSON object: {"net", "tactile", "fixed", "ms_per_frame", "frames", ...}')
@@ -41,7 +42,8 @@ def run(args) -> int:
 
     if not Path(args.data).is_dir():
         raise CommandError(f"--data {args.data}: no such directory")
-    cfg = ReconstructConfig(model=args.model, chunk=args.chunk)
+    cfg = ReconstructConfig(model=args.model,
+                            **({} if args.chunk is None else {"chunk": args.chunk}))
     try:
         model = load_model(cfg.model, cfg)
     except (FileNotFoundError, ValueError, OSError) as e:

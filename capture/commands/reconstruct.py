@@ -44,7 +44,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "'ray start' cluster), HOST:PORT, ray://HOST:PORT, or 'local' (start one here)")
     p.add_argument("--workers", type=integer(min=1), help="Ray actors (default: cluster CPUs / --cpus-per-worker)")
     p.add_argument("--cpus-per-worker", type=integer(min=1), default=1, help="CPUs (torch threads) per Ray actor (default 1)")
-    p.add_argument("--chunk", type=integer(min=1), default=16, help="frames refined per batch (default 16)")
+    p.add_argument("--chunk", type=integer(min=1),
+                   help="frames refined per batch, the unit written between flushes (default: "
+                        "ReconstructConfig's, docs/reconstruction-format.md)")
     p.add_argument("--max-skew-ms", type=number(min=0, min_open=True), default=50.0,
                    help="camera-glove pairing tolerance (default 50 ms)")
     p.add_argument("--threads", type=integer(min=1), help="torch threads in this process")
@@ -68,9 +70,9 @@ def run(args) -> int:
         if o.exists() and not o.is_dir():
             raise CommandError(f"--out {o} is a file; it names a folder for the results")
     try:
+        chunk = {} if args.chunk is None else {"chunk": args.chunk}
         cfg = ReconstructConfig(refine=args.refine, frames=args.frames, model=args.model,
-                                max_skew_ms=args.max_skew_ms, chunk=args.chunk,
-                                threads=args.threads)
+                                max_skew_ms=args.max_skew_ms, threads=args.threads, **chunk)
     except ValueError as e:
         raise CommandError(first_line(e), 2) from None
     rows = []

@@ -179,8 +179,10 @@ class Reconstructor:
 
     def __init__(self, config: ReconstructConfig | None = None, tracker=None,
                  model: Model | None = None) -> None:
-        from recon.force_opt import StreamingRefiner
+        from recon.force_opt import StreamingRefiner, warm_up
         self.config = config or ReconstructConfig()
+        if self.config.refine != "off":
+            warm_up()
         if model is None:
             if tracker is not None:
                 from recon.force_hand import HotHandForward
