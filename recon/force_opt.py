@@ -503,6 +503,8 @@ def refine(hand: PoseForward, pose0, trans0, objects: ObjectBatch, forces=None,
     (needed in tactile mode), or None. ``callback(iteration, total_loss)`` after every loss.
     """
     cfg = (config or ForceOptConfig()).validate()
+    if cfg.mode != "off" and cfg.iterations:
+        warm_up()
     t_start = time.perf_counter()
     old_threads = torch.get_num_threads()
     if cfg.threads:
@@ -518,11 +520,18 @@ def refine(hand: PoseForward, pose0, trans0, objects: ObjectBatch, forces=None,
             torch.set_num_threads(old_threads)
 
 
+_WARM = False
+
+
 def warm_up() -> None:
-    """Pay now what the process's first ``refine`` would: constructing the first torch optimiser
-    imports ``torch._dynamo`` (~2.6 s on the 2-core development machine). A near-live worker
-    calls this before it reports ready, so its first frame is not seconds late."""
-    torch.optim.Adam([torch.zeros(1, requires_grad=True)])
+    """Pay the process's one-off cost of optimising now: constructing the first torch optimiser
+    imports ``torch._dynamo`` (~2.6 s on the 2-core development machine). ``refine`` calls it
+    before starting its clock, so no frame's time includes it; a near-live worker calls it
+    before it reports ready, so its first frame is not seconds late. Free after the first call."""
+    global _WARM
+    if not _WARM:
+        torch.optim.Adam([torch.zeros(1, requires_grad=True)])
+        _WARM = True
 
 
 def _as_tensor(x, dtype, shape_tail, name):

@@ -19,13 +19,13 @@ from torch import nn
 from torch.nn import functional as F
 
 PLANE_AXES = ((0, 1), (0, 2), (1, 2))
+"""The (width, height) coordinate axes of the xy, xz and yz planes."""
 BAND_DIAGONALS = 0.75
 """Half-width of the exactly decoded band of ``sdf_grid_banded``, in coarse cell diagonals
 (0.75 x 65 mm for the cpu config's 33^3 grid over 0.3 m). Measured against the full grid with
 the shipped checkpoint on 136 frames (validation seed 2 and the real HOT sample): 0.75 gives
 the same meshes (same vertex counts, vertices within 2e-6 m: float rounding); 0.5 moves
 vertices by up to 0.3 mm; the former 1.5 decoded 3.5x the points for the same meshes."""
-"""The (width, height) coordinate axes of the xy, xz and yz planes."""
 
 
 def scatter_planes(xyz: torch.Tensor, feats: torch.Tensor, grid: int, half_extent: float

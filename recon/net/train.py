@@ -165,7 +165,9 @@ def train(cfg: TrainConfig, progress=None) -> TrainResult:
         if resuming:
             _load_opt_state(opt, params, extra)
         history, start = list(meta.get("history", [])), int(meta["epoch"])
-        if not resuming and start >= cfg.epochs:     # (a finished run resumed: only the error model)
+        # --init must leave epochs to train (--resume of a finished run may: it only refreshes
+        # the error model)
+        if not resuming and start >= cfg.epochs:
             raise ValueError(f"{src} is at epoch {start}: --epochs must be larger to train on")
     net.train()
     sample = SampleConfig(seed=cfg.seed)

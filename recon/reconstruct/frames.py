@@ -18,6 +18,7 @@ import numpy as np
 
 from drivers.errors import SessionFormatError
 from drivers.glove_layout import default_layout
+from drivers.pointcloud import box_mask
 
 from .config import ReconstructConfig
 
@@ -41,15 +42,9 @@ class FramePlan:
 
 
 def in_box(p: np.ndarray, lo, hi) -> np.ndarray:
-    """(N,) bool: finite points (N, 3) inside the box [lo, hi] (inclusive). Column by column
-    into one mask: ~8x faster than ``np.all((p >= lo) & (p <= hi), 1)`` on a 640 x 400 frame's
-    230k points (13 -> 1.5 ms), the same mask (NaN fails every comparison, and so does an
-    infinite coordinate against a finite bound)."""
-    m = p[:, 0] >= lo[0]
-    for i in range(3):
-        if i:
-            m &= p[:, i] >= lo[i]
-        m &= p[:, i] <= hi[i]
+    """(N,) bool: finite points (N, 3) inside the box [lo, hi] (inclusive). Against finite
+    bounds ``box_mask`` alone is that mask (an infinite coordinate fails a finite bound)."""
+    m = box_mask(p, lo, hi)
     if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
         m &= np.isfinite(p).all(1)
     return m

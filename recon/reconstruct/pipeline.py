@@ -356,10 +356,6 @@ def _run(s, out_path: Path, cfg: ReconstructConfig, resume: bool, force: bool, p
         import torch
         torch.set_num_threads(int(cfg.threads))
     mode = cfg.refine if plan.has_glove or cfg.refine == "off" else "fixed"
-    if mode != "off":
-        # the process's one-off optimiser import, kept out of the per-frame refinement times
-        from recon.force_opt import warm_up
-        warm_up()
     if what == "resume":
         w = ReconstructionWriter.resume(out_path)
         summ.resumed_from = w.frames
