@@ -26,6 +26,7 @@ from drivers.glove_layout import N_REGIONS
 from . import hand
 from .force_opt import HandPoints
 from .hand.hot_adapter import R_FIX  # (x, y, z) -> (z, x, y), the HOT data's fixed rotation
+from .hand.keypoint_kinematics import BoneLinearPoints
 from .hand.skeleton import TIP_PARENTS
 from .hand.skinning import axis_angle_to_matrix, skin
 
@@ -77,6 +78,7 @@ class HotHandForward:
         self.twist_axes = torch.as_tensor(self.limit_frames[1:, 0].copy())    # (15, 3)
         self._limit_cache: dict = {}
         self._const_cache: dict = {}
+        self._np_points: BoneLinearPoints | None = None
         from scipy.spatial import cKDTree
 
         self.vertex_taxel = torch.as_tensor(
@@ -95,7 +97,11 @@ class HotHandForward:
 
     def limit_loss(self, pose: torch.Tensor) -> torch.Tensor:
         """(B,) the hand model's joint-limit violation (radians^2) for a (B, 48) pose."""
-        key = pose.dtype
+        F, lo, hi = self._limits(pose.dtype)
+        a = torch.einsum("jck,bjk->bjc", F, pose.reshape(pose.shape[0], 16, 3))
+        return (torch.relu(lo - a) ** 2 + torch.relu(a - hi) ** 2).sum((1, 2))
+
+    def _limits(self, key: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         if key not in self._limit_cache:   # constants, converted once per dtype
             lim = self.model.joint_limits
             lo, hi = lim.lo.to(key), lim.hi.to(key)
@@ -103,9 +109,7 @@ class HotHandForward:
                 torch.as_tensor(self.limit_frames).to(key),
                 torch.where(torch.isfinite(lo), lo, torch.full_like(lo, -1e6)),
                 torch.where(torch.isfinite(hi), hi, torch.full_like(hi, 1e6)))
-        F, lo, hi = self._limit_cache[key]
-        a = torch.einsum("jck,bjk->bjc", F, pose.reshape(pose.shape[0], 16, 3))
-        return (torch.relu(lo - a) ** 2 + torch.relu(a - hi) ** 2).sum((1, 2))
+        return self._limit_cache[key]
 
     # ---- kinematics ---------------------------------------------------------------------
     _LEVELS = ((1, 4, 7, 10, 13), (2, 5, 8, 11, 14), (3, 6, 9, 12, 15))
@@ -169,6 +173,32 @@ class HotHandForward:
         c = torch.as_tensor(np.asarray(weights, dtype=np.float64))
         return (torch.einsum("bjt,tnk->bjnk", c, self._tx_P),
                 torch.einsum("bjt,tn->bjn", c, self._tx_w))
+
+    # ---- numpy keypoints with their gradient (recon.force_opt_numpy) ---------------------
+    def numpy_points(self) -> BoneLinearPoints:
+        """The region keypoints' kinematics in numpy float64 with the gradient written out
+        (``BoneLinearPoints``; the same points as ``keypoints``)."""
+        if self._np_points is None:
+            self._np_points = BoneLinearPoints(self.J.numpy(), self.rfix.numpy())
+        return self._np_points
+
+    def numpy_region_basis(self, weights: np.ndarray | None = None
+                           ) -> tuple[np.ndarray, np.ndarray]:
+        """``numpy_points().points``'s basis: the fixed region means (``weights`` None) or,
+        for taxel weights (B, 22, T), the per-frame centroids ``region_basis`` gives."""
+        if weights is None:
+            P, w = self._kp_P.numpy(), self._kp_w.numpy()
+        else:
+            c = np.asarray(weights, dtype=np.float64)
+            P = np.einsum("bjt,tnk->bjnk", c, self._tx_P.numpy(), optimize=True)
+            w = np.einsum("bjt,tn->bjn", c, self._tx_w.numpy(), optimize=True)
+        return self.numpy_points().basis(P, w)
+
+    def numpy_limits(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``limit_loss``'s constants in numpy: frames (16, 3, 3), lo and hi (16, 3) radians
+        (+-1e6 where a component has no limit), for ``keypoint_kinematics.limit_loss_grad``."""
+        F, lo, hi = self._limits(torch.float64)
+        return F.numpy(), lo.numpy(), hi.numpy()
 
     def keypoints(self, pose: torch.Tensor, trans: torch.Tensor, basis=None) -> torch.Tensor:
         """(B, 22, 3) region keypoints, differentiable (fast path).

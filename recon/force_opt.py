@@ -53,6 +53,8 @@ Pairs = Literal["keypoints", "vertices"]
 paper's ablation)."""
 Prior = Literal["net", "paper"]
 """L_o's metric (``prior_parameterisation``)."""
+Backend = Literal["numpy", "torch"]
+"""How the optimisation is computed (``ForceOptConfig.backend``)."""
 Limits = Literal["paper", "model"]
 """L_r's joint limits: twist + |angle| > pi/2 (``paper``) or twist + the hand model's
 anatomical limits (``model``)."""
@@ -60,6 +62,7 @@ MODES: tuple[str, ...] = get_args(Mode)
 PAIRS: tuple[str, ...] = get_args(Pairs)
 PRIORS: tuple[str, ...] = get_args(Prior)
 LIMITS: tuple[str, ...] = get_args(Limits)
+BACKENDS: tuple[str, ...] = get_args(Backend)
 NET_SIGMA_TRANS_M = 0.005
 NET_SIGMA_GLOBAL_RAD = 0.05
 NET_SIGMA_FINGER_RAD = (0.03, 0.15, 0.05)
@@ -190,7 +193,12 @@ class ForceOptConfig:
     """Torch threads for the optimisation (small tensors: one thread is as fast and immune to
     contention; None: torch's default)."""
     dtype: str = "float32"
-    """Torch dtype of the optimisation, by name ("float32", "float64")."""
+    """Torch dtype of the torch path, by name ("float32", "float64")."""
+    backend: Backend = "numpy"
+    """numpy: keypoint pairs in numpy float64 with the gradients written out
+    (recon.force_opt_numpy; the same iterates as torch in float64, ~5x faster for a streaming
+    frame); torch: autograd in ``dtype``. The vertices ablation, and hand models without
+    ``numpy_points``, always take the torch path."""
 
     def __post_init__(self) -> None:
         self.validate()
@@ -206,6 +214,7 @@ class ForceOptConfig:
         if not 0.0 <= self.stream_carry <= 1.0:
             raise ValueError("stream_carry must be within [0, 1]")
         _one_of("prior", self.prior, PRIORS)
+        _one_of("backend", self.backend, BACKENDS)
         sig = (self.prior_sigma_trans_m, self.prior_sigma_global_rad, *self.prior_sigma_finger_rad)
         if len(self.prior_sigma_finger_rad) != 3 or min(sig) <= 0 or self.prior_step <= 0:
             raise ValueError("prior sigmas (3 finger components) and prior_step must be > 0")
@@ -503,6 +512,11 @@ def refine(hand: PoseForward, pose0, trans0, objects: ObjectBatch, forces=None,
     (needed in tactile mode), or None. ``callback(iteration, total_loss)`` after every loss.
     """
     cfg = (config or ForceOptConfig()).validate()
+    from . import force_opt_numpy
+
+    if force_opt_numpy.supports(hand, cfg):
+        return force_opt_numpy.refine_numpy(hand, pose0, trans0, objects, forces, cfg, init_pose,
+                                            init_trans, layout, callback)
     if cfg.mode != "off" and cfg.iterations:
         warm_up()
     t_start = time.perf_counter()
@@ -523,25 +537,39 @@ def refine(hand: PoseForward, pose0, trans0, objects: ObjectBatch, forces=None,
 _WARM = False
 
 
-def warm_up() -> None:
-    """Pay the process's one-off cost of optimising now: constructing the first torch optimiser
-    imports ``torch._dynamo`` (~2.6 s on the 2-core development machine). ``refine`` calls it
-    before starting its clock, so no frame's time includes it; a near-live worker calls it
-    before it reports ready, so its first frame is not seconds late. Free after the first call."""
+def warm_up(hand=None, config: ForceOptConfig | None = None) -> None:
+    """Pay the process's one-off cost of optimising on the torch path now: constructing the
+    first torch optimiser imports ``torch._dynamo`` (~2.6 s on the 2-core development machine).
+    ``refine`` calls it before starting its clock, so no frame's time includes it; a near-live
+    worker calls it before it reports ready, so its first frame is not seconds late. Free after
+    the first call; with ``hand`` and ``config``, free when that refinement takes the numpy
+    path (which has no such cost)."""
     global _WARM
-    if not _WARM:
-        torch.optim.Adam([torch.zeros(1, requires_grad=True)])
-        _WARM = True
+    if _WARM:
+        return
+    if hand is not None and config is not None:
+        from . import force_opt_numpy
+
+        if force_opt_numpy.supports(hand, config):
+            return
+    torch.optim.Adam([torch.zeros(1, requires_grad=True)])
+    _WARM = True
+
+
+def as_batch(x, shape_tail: tuple[int, ...], name: str) -> np.ndarray:
+    """x as a float64 (B, *shape_tail) array (a single item gets B = 1); ValueError naming
+    ``name`` otherwise."""
+    a = np.asarray(x, dtype=np.float64)
+    if a.ndim == 1:
+        a = a[None]
+    if tuple(a.shape[1:]) != shape_tail:
+        raise ValueError(f"{name} must be (B, {', '.join(map(str, shape_tail))}), got "
+                         f"{tuple(a.shape)}")
+    return a
 
 
 def _as_tensor(x, dtype, shape_tail, name):
-    t = torch.as_tensor(np.asarray(x, dtype=np.float64), dtype=dtype)
-    if t.ndim == 1:
-        t = t[None]
-    if tuple(t.shape[1:]) != shape_tail:
-        raise ValueError(f"{name} must be (B, {', '.join(map(str, shape_tail))}), got "
-                         f"{tuple(t.shape)}")
-    return t
+    return torch.as_tensor(as_batch(x, shape_tail, name), dtype=dtype)
 
 
 @dataclass
@@ -557,8 +585,6 @@ class _Problem:
     t0: torch.Tensor
     """(B, 3) predicted translation, metres."""
     objects: ObjectBatch
-    flat: torch.Tensor
-    """``objects.flat`` as a tensor (every frame's object vertices + the padding row), m."""
     point_force: torch.Tensor | None
     """(B, P) force of each hand point (tactile mode), else None."""
     basis: tuple | None
@@ -611,15 +637,16 @@ def _problem(hand, cfg: ForceOptConfig, pose0, trans0, objects: ObjectBatch, for
         raise ValueError(f"{B} poses, {t0.shape[0]} translations, {objects.frames} object frames")
     point_force, basis = _point_forces(hand, cfg, forces, B, layout, dtype)
     A, t_unit, c_lo = prior_parameterisation(cfg, hand, dtype)
-    return _Problem(hand, cfg, dtype, p0, t0, objects, torch.as_tensor(objects.flat, dtype=dtype),
+    return _Problem(hand, cfg, dtype, p0, t0, objects,
                     point_force, basis, A, t_unit, c_lo,
                     torch.as_tensor(hand.twist_axes, dtype=dtype))
 
 
-def _point_forces(hand, cfg: ForceOptConfig, forces, B: int, layout, dtype
-                  ) -> tuple[torch.Tensor | None, tuple | None]:
-    """Force per hand point (B, P): region means for keypoints, nearest taxel for vertices;
-    and the contact-keypoint basis. (None, None) outside tactile mode."""
+def point_forces(hand, cfg: ForceOptConfig, forces, B: int, layout
+                 ) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Force per hand point (B, P): region means for keypoints, nearest taxel for vertices
+    (after the robust switches and ``force_scale``); and the contact keypoints' taxel weights
+    (B, 22, T) (``contact_weights``) or None. (None, None) outside tactile mode."""
     if cfg.mode != "tactile":
         return None, None
     if forces is None:
@@ -638,10 +665,21 @@ def _point_forces(hand, cfg: ForceOptConfig, forces, B: int, layout, dtype
     if cfg.force_rel_threshold > 0 or cfg.force_persist > 0:
         keep &= robust_has_force(region_forces(f, layout), cfg, hand, use_vertices)
     per = np.where(keep, per * cfg.force_scale, 0.0)
-    basis = None
+    weights = None
     if cfg.contact_keypoints and not use_vertices and hasattr(hand, "region_basis"):
-        basis = hand.region_basis(contact_weights(f, per > 0, layout, cfg.contact_power))
-        basis = tuple(b.to(dtype) for b in basis)   # once, not per iteration
+        weights = contact_weights(f, per > 0, layout, cfg.contact_power)
+    return per, weights
+
+
+def _point_forces(hand, cfg: ForceOptConfig, forces, B: int, layout, dtype
+                  ) -> tuple[torch.Tensor | None, tuple | None]:
+    """``point_forces`` as a tensor, with the contact-keypoint basis (``hand.region_basis``)."""
+    per, weights = point_forces(hand, cfg, forces, B, layout)
+    if per is None:
+        return None, None
+    basis = None
+    if weights is not None:
+        basis = tuple(b.to(dtype) for b in hand.region_basis(weights))   # once, not per iteration
     return torch.as_tensor(per, dtype=dtype), basis
 
 
@@ -743,7 +781,7 @@ def _optimise(pb: _Problem, var: _Variables, iters: int,
         pose, tr = _current(pb, var)
         pts = _hand_points(pb, pose, tr)
         if it % pb.cfg.refresh_every == 0 or pairs is None:
-            pairs = _pairs(pb.objects, pts.detach().cpu().numpy(), pb.cfg, pb.flat,
+            pairs = _pairs(pb.objects, pts.detach().cpu().numpy(), pb.cfg,
                            pb.point_force, pb.dtype)
         total = _objective(pb, var, pose, tr, pts, pairs)
         history.append(float(total.detach()))
@@ -762,7 +800,7 @@ def _result(pb: _Problem, var: _Variables, iters: int, history: list[float], pos
     with torch.no_grad():
         pose, tr = _current(pb, var)
         pts = _hand_points(pb, pose, tr).cpu().numpy()
-        pairs = _pairs(pb.objects, pts, cfg, pb.flat, pb.point_force, pb.dtype)
+        pairs = _pairs(pb.objects, pts, cfg, pb.point_force, pb.dtype)
         terms = _loss_terms(torch.as_tensor(pts, dtype=pb.dtype), pose,
                             _prior(var.moving(), var.x_tr, pb.c_lo), pairs, pb.twist, cfg,
                             pb.hand)
@@ -779,31 +817,45 @@ def _result(pb: _Problem, var: _Variables, iters: int, history: list[float], pos
                         history)
 
 
-def _pairs(objects: ObjectBatch, pts: np.ndarray, cfg, flat, point_force, dtype) -> dict:
+def pair_list(objects: ObjectBatch, pts: np.ndarray, cfg: ForceOptConfig,
+              point_force: np.ndarray | None) -> dict[str, np.ndarray]:
+    """The valid (hand point, object vertex) pairs of hand points ``pts`` (B, P, 3) m, as a
+    compact list (cost per iteration ~ pairs, not points x k): ``v`` (n, 3) the vertices,
+    ``point`` (n,) flat point index b * P + p, ``frame`` (n,), ``force`` (n,) M_j, ``sign``
+    (n,) -1 inside / +1 outside, ``n_pairs`` (B,), ``inside`` (B, P) bool."""
     reach = None
     fixed_reach = cfg.mode == "fixed" and cfg.fixed_reach and cfg.force_reach_m > cfg.radius_m
     if cfg.force_reach_m > cfg.radius_m and point_force is not None:
-        reach = np.where(point_force.numpy() > 0, cfg.force_reach_m, 0.0)
+        reach = np.where(point_force > 0, cfg.force_reach_m, 0.0)
     elif fixed_reach:
         reach = np.full(pts.shape[:2], cfg.force_reach_m)
     idx, valid, inside, nearest = objects.query(pts, cfg.max_neighbours, cfg.radius_m,
                                                 cfg.inside_nearest, reach)
     if cfg.mode == "fixed":
         near = (nearest < (cfg.force_reach_m if fixed_reach else cfg.fixed_contact_m)) | inside
-        force = torch.as_tensor(np.where(near, cfg.fixed_force, 0.0), dtype=dtype)
+        force = np.where(near, cfg.fixed_force, 0.0)
     elif point_force is not None:
         force = point_force
     else:
-        force = torch.zeros(pts.shape[:2], dtype=dtype)
-    # compact list of the valid pairs only: cost per iteration ~ pairs, not points x k
+        force = np.zeros(pts.shape[:2])
     B, P = pts.shape[:2]
     b_i, p_i, k_i = np.nonzero(valid)
-    pt = torch.as_tensor(b_i * P + p_i, dtype=torch.long)
-    sign = np.where(inside[b_i, p_i], -1.0, 1.0)
-    return {"v": flat[torch.as_tensor(idx[b_i, p_i, k_i], dtype=torch.long)],
-            "point": pt, "frame": torch.as_tensor(b_i, dtype=torch.long),
-            "force": force.reshape(-1)[pt], "sign": torch.as_tensor(sign, dtype=dtype),
-            "n_pairs": np.bincount(b_i, minlength=B), "inside": torch.as_tensor(inside)}
+    pt = b_i * P + p_i
+    return {"v": objects.flat[idx[b_i, p_i, k_i]], "point": pt, "frame": b_i,
+            "force": np.asarray(force, dtype=np.float64).reshape(-1)[pt],
+            "sign": np.where(inside[b_i, p_i], -1.0, 1.0),
+            "n_pairs": np.bincount(b_i, minlength=B), "inside": inside}
+
+
+def _pairs(objects: ObjectBatch, pts: np.ndarray, cfg, point_force, dtype) -> dict:
+    """``pair_list`` as tensors."""
+    p = pair_list(objects, pts, cfg, None if point_force is None else point_force.numpy())
+    return {"v": torch.as_tensor(p["v"], dtype=dtype),
+            "point": torch.as_tensor(p["point"], dtype=torch.long),
+            "frame": torch.as_tensor(p["frame"], dtype=torch.long),
+            "force": torch.as_tensor(p["force"], dtype=dtype),
+            "sign": torch.as_tensor(p["sign"], dtype=dtype),
+            "n_pairs": p["n_pairs"], "inside": torch.as_tensor(p["inside"])}
 
 
 def _prior(x_pose, x_tr, c: float) -> torch.Tensor:

@@ -181,8 +181,6 @@ class Reconstructor:
                  model: Model | None = None) -> None:
         from recon.force_opt import StreamingRefiner, warm_up
         self.config = config or ReconstructConfig()
-        if self.config.refine != "off":
-            warm_up()
         if model is None:
             if tracker is not None:
                 from recon.force_hand import HotHandForward
@@ -191,6 +189,8 @@ class Reconstructor:
             else:
                 model = load_model(self.config.model, self.config)
         self.model = model
+        if self.config.refine != "off":
+            warm_up(model.hand, self.config.force_opt_config())
         from drivers.glove_layout import default_layout
         self.layout = default_layout()
         self._refiners = {}
