@@ -10,8 +10,10 @@
    directory, never into the repository), or on --data.
 
 Targets (issue 17): <= 10 ms/frame batched and <= 30 ms/frame streaming (keypoint pairs) on a
-2-core CPU (issue 9: <= 35 and <= 100); ``--stream-iterations N`` times the streaming path with
-N iterations per frame;
+2-core CPU (issue 9: <= 35 and <= 100); keypoint pairs are timed on both backends (numpy, the
+default, and torch; ``--backend B`` for one), vertex pairs on torch (their only path);
+``--stream-iterations N`` times the streaming path with N iterations per frame; ``--speed-only``
+skips the vertices and the accuracy table;
 relative improvement at least the paper's (MPJPE -17 %, PD -32 %, CIoU +35 %) in tactile mode.
 """
 from __future__ import annotations
@@ -53,22 +55,28 @@ def simulate_dataset(n: int, frames: int, seed: int):
     return seqs
 
 
-def bench_speed(seq, hand, noise_mm: float, quick: bool, stream_iterations=None) -> None:
+def bench_speed(seq, hand, noise_mm: float, quick: bool, stream_iterations=None,
+                backends=("numpy", "torch"), vertices: bool = True) -> None:
+    from dataclasses import replace
+
     from recon.eval_refine import perturb
-    from recon.force_opt import ForceOptConfig, ObjectBatch, StreamingRefiner, refine
+    from recon.force_opt import ForceOptConfig, ObjectBatch, StreamingRefiner, refine, warm_up
 
     pose, trans, _ = perturb([seq], hand, noise_mm, seed=123)
     pose, trans = pose[0], trans[0]
     T = seq.frames
-    # warm-up: the first Adam construction imports torch._dynamo (~2 s, once per process)
+    # warm-up: the torch path's first Adam construction imports torch._dynamo (~2 s, once per
+    # process); the first refinement of a process pays its own imports
+    warm_up()
     refine(hand, pose[:2], trans[:2], ObjectBatch(seq.obj_vertices[:2], seq.faces), seq.forces[:2],
            ForceOptConfig(iterations=2))
     print(f"speed: {T}-frame sequence, {len(seq.obj_vertices[0])} object vertices, "
           f"{hand.n_vertices} hand vertices, 100 iterations")
-    for pairs in ("keypoints", "vertices"):
-        cfg = ForceOptConfig(pairs=pairs)
+    runs = [("keypoints", b) for b in backends] + [("vertices", "torch")] * vertices
+    for pairs, backend in runs:
+        cfg = ForceOptConfig(pairs=pairs, backend=backend)
         if stream_iterations:
-            cfg = ForceOptConfig(pairs=pairs, stream_iterations=stream_iterations)
+            cfg = replace(cfg, stream_iterations=stream_iterations)
         t = time.perf_counter()
         res = refine(hand, pose, trans, ObjectBatch(seq.obj_vertices, seq.faces), seq.forces, cfg)
         batched = 1000 * (time.perf_counter() - t) / T
@@ -78,7 +86,7 @@ def bench_speed(seq, hand, noise_mm: float, quick: bool, stream_iterations=None)
         for i in range(n_stream):
             s.step(pose[i], trans[i], seq.obj_vertices[i], seq.faces, seq.forces[i])
         stream = 1000 * (time.perf_counter() - t) / n_stream
-        print(f"  pairs={pairs:9s}  batched {batched:7.1f} ms/frame   streaming "
+        print(f"  pairs={pairs:9s} {backend:5s}  batched {batched:7.1f} ms/frame   streaming "
               f"{stream:7.1f} ms/frame ({n_stream} frames)   mean pairs/frame "
               f"{res.diagnostics['pairs'].mean():.0f}")
 
@@ -130,6 +138,10 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--stream-iterations", type=int, default=None,
                     help="iterations per streaming frame (default: the config's)")
+    ap.add_argument("--backend", choices=("numpy", "torch"), default=None,
+                    help="time the keypoint pairs on this backend only (default: both)")
+    ap.add_argument("--speed-only", action="store_true",
+                    help="the speed figures only (keypoint pairs; no vertices, no accuracy)")
     a = ap.parse_args(argv)
     import torch
 
@@ -138,7 +150,9 @@ def main(argv: list[str]) -> int:
 
     hand = HotHandForward.load()
     t0 = time.perf_counter()
-    if a.data:
+    if a.speed_only:
+        seqs = None
+    elif a.data:
         from recon.eval_refine import load_gt_dataset
 
         seqs = load_gt_dataset(a.data, a.sequences, a.frames)
@@ -155,9 +169,11 @@ def main(argv: list[str]) -> int:
         speed_seq = simulate_dataset(1, 30 if a.quick else 100, a.seed + 1)[0]
     from recon.eval_refine import detect_convention
 
-    hand = hand.with_convention(detect_convention(seqs[0], hand))
-    bench_speed(speed_seq, hand, a.noise_mm, a.quick, a.stream_iterations)
-    bench_accuracy(seqs, hand, a.noise_mm, a.seed, a.ablation)
+    hand = hand.with_convention(detect_convention((seqs or [speed_seq])[0], hand))
+    bench_speed(speed_seq, hand, a.noise_mm, a.quick, a.stream_iterations,
+                (a.backend,) if a.backend else ("numpy", "torch"), not a.speed_only)
+    if not a.speed_only:
+        bench_accuracy(seqs, hand, a.noise_mm, a.seed, a.ablation)
     return 0
 
 

@@ -18,7 +18,6 @@ import pytest
 import PySide6  # noqa: F401  (a declared dependency: a broken install must fail, not skip)
 from PySide6 import QtCore
 
-from capture.gui.recon_view import NEARLIVE_STREAM_ITERATIONS
 from helpers import recon_data as R
 from sessions.record_types import LIVE_READER_FLUSH_INTERVAL_S
 
@@ -236,9 +235,14 @@ def test_nearlive_while_recording(qtbot, window, tmp_path, sim_session):
         assert np.array_equal(np.diff(s.glove.seq), np.ones(len(s.glove) - 1))
         # a file followed live is flushed often enough for the reader to keep up
         assert s.config["recorder"]["flush_interval_s"] == LIVE_READER_FLUSH_INTERVAL_S
-    # the near-live worker's refinement is the light streaming preset; the rest as configured
+    # the near-live worker refines as `capture reconstruct` streams (the numpy refinement keeps
+    # up with the default iterations); the rest as configured
     cfg = v.nearlive_config
-    assert cfg["force_opt"]["stream_iterations"] == NEARLIVE_STREAM_ITERATIONS
+    from recon.force_opt import ForceOptConfig
+    from recon.reconstruct.config import ReconstructConfig
+
+    fo = ReconstructConfig.from_dict(cfg).force_opt_config()
+    assert fo.stream_iterations == ForceOptConfig().stream_iterations and fo.backend == "numpy"
     assert cfg["ik_iterations"] == 2
     assert not w.messages
     cam.close()

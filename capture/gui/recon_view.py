@@ -35,9 +35,6 @@ ENERGY_PENS = {"E": (250, 170, 60), "B": (120, 200, 255), "L_r": (180, 120, 255)
                "L_o": (120, 220, 140), "total": (235, 235, 240)}
 NEARLIVE_THREADS = 1
 """Torch threads of the near-live child: one core for it, the other for recorder and app."""
-NEARLIVE_STREAM_ITERATIONS = 10
-"""Streaming refinement iterations per near-live frame (the offline default is 25): the preview
-must keep up with the camera on a 2-core machine; `capture reconstruct` keeps the defaults."""
 LATENCY_WINDOW = 300
 
 
@@ -645,8 +642,6 @@ class ReconView(QtWidgets.QWidget):
             return None
         self.nearlive_stop()
         cfg = self.run_config(threads=NEARLIVE_THREADS)
-        cfg["force_opt"] = {"stream_iterations": NEARLIVE_STREAM_ITERATIONS,
-                            **cfg.get("force_opt", {})}
         self.nearlive_config = cfg
         self.nearlive_frames = self.nearlive_skipped = 0
         self.nearlive_latency_s.clear()
