@@ -183,6 +183,9 @@ class ForceOptConfig:
     """Optional smoothness between consecutive frames (0: off, frames independent)."""
     detach_kappa: bool = False
     """Treat kappa as a constant per iteration."""
+    contact_slack_m: float = 0.0
+    """The glove's slack: a pressed taxel may lie up to this far from where the hand model puts
+    it, so E acts on the pair distance beyond it, max(l - slack, 0) (0: the paper's E)."""
     stream_iterations: int = 25
     """Iterations per frame of the streaming entry point (it starts from part of the previous
     frame's correction)."""
@@ -224,6 +227,8 @@ class ForceOptConfig:
                 raise ValueError("prior_sigma_joint_rad must be 15 x 3 positive sigmas")
         if self.limits not in LIMITS:
             raise ValueError(f"limits must be 'paper' or 'model', got {self.limits!r}")
+        if self.contact_slack_m < 0:
+            raise ValueError("contact_slack_m must be >= 0")
         if not 0 < self.l_min_m < self.l_hat_m or self.radius_m <= 0:
             raise ValueError("need 0 < l_min < l_hat and radius > 0")
         dt = getattr(torch, str(self.dtype), None)
@@ -873,8 +878,14 @@ def _loss_terms(pts, pose, lo, state, twist, cfg, hand) -> dict[str, torch.Tenso
     k = en.kappa(state["force"], l, cfg.l_min_m)
     if cfg.detach_kappa:
         k = k.detach()
+    le, ke = l, k
+    if cfg.contact_slack_m > 0:   # E on the distance beyond the glove's slack
+        le = (l - cfg.contact_slack_m).clamp_min(0.0)
+        ke = en.kappa(state["force"], le, cfg.l_min_m)
+        if cfg.detach_kappa:
+            ke = ke.detach()
     zero = torch.zeros(B, dtype=pose.dtype)
-    e = zero.index_add(0, state["frame"], en.relative_energy(l, k)) if cfg.use_e else zero
+    e = zero.index_add(0, state["frame"], en.relative_energy(le, ke)) if cfg.use_e else zero
     b = zero.index_add(0, state["frame"], en.barrier(d, k, cfg.l_hat_m, cfg.l_min_m)) \
         if cfg.use_b else zero
     if not cfg.use_lr:

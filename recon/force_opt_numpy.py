@@ -40,13 +40,24 @@ def pair_energies_grad(l: np.ndarray, sign: np.ndarray, force: np.ndarray,
                        cfg: ForceOptConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per pair E, B and their derivatives dE/dl, dB/dl (recon.energies' definitions; kappa =
     M / max(l, l_min), the barrier on the signed distance d = sign * l with its tangent line
-    below l_min). ``l`` (n,) unsigned distances in metres."""
+    below l_min; with ``contact_slack_m``, E on max(l - slack, 0)). ``l`` (n,) unsigned
+    distances in metres."""
     l_min, l_hat = cfg.l_min_m, cfg.l_hat_m
     lk = np.maximum(l, l_min)
     k = force / lk
     dk = np.zeros_like(l) if cfg.detach_kappa else np.where(l >= l_min, -force / (lk * lk), 0.0)
-    e = k * l * l
-    de = dk * l * l + 2.0 * k * l
+    slack = cfg.contact_slack_m
+    if slack > 0:
+        le = np.maximum(l - slack, 0.0)
+        lke = np.maximum(le, l_min)
+        ke = force / lke
+        dke = (np.zeros_like(l) if cfg.detach_kappa
+               else np.where(le >= l_min, -force / (lke * lke), 0.0))
+        e = ke * le * le
+        de = np.where(l > slack, dke * le * le + 2.0 * ke * le, 0.0)
+    else:
+        e = k * l * l
+        de = dk * l * l + 2.0 * k * l
     d = sign * l
     lc = np.clip(d, l_min, l_hat)
     log = np.log(lc / l_hat)

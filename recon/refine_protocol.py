@@ -150,6 +150,7 @@ ADDITION_VARIANTS = {
     "+ temporal w_t 1": {"temporal_weight": 1.0},
     "region centres": {"contact_keypoints": False},
     "pure R (no reach)": {"force_reach_m": 0.0},
+    "+ glove slack 4 mm": {"contact_slack_m": 0.004},
 }
 """Ablation rows of the realistic protocol beside the paper's (``eval_refine.ABLATION_VARIANTS``):
 the switches added for realistic inputs, each against the default."""

@@ -105,12 +105,30 @@ def test_pair_energies_and_derivatives_equal_autograd():
     assert (b != 0).sum() >= 7 and (db != 0).sum() >= 7 and (de != 0).sum() >= 6
 
 
+def test_contact_slack_leaves_e_only_beyond_it():
+    """E on max(l - slack, 0): nothing within the slack, the paper's E of the rest beyond it;
+    the barrier does not change."""
+    from recon.force_opt import ForceOptConfig
+    from recon.force_opt_numpy import pair_energies_grad
+
+    l = np.array([0.5e-3, 2.9e-3, 3.5e-3, 8e-3])
+    sign, force = np.ones(4), np.full(4, 0.7)
+    e0, b0, de0, _ = pair_energies_grad(l, sign, force, ForceOptConfig())
+    e, b, de, _ = pair_energies_grad(l, sign, force, ForceOptConfig(contact_slack_m=0.003))
+    assert np.all(e[:2] == 0) and np.all(de[:2] == 0)
+    assert np.allclose(e[2:], 0.7 * (l[2:] - 0.003)) and np.allclose(de[2:], 0.7)
+    assert np.allclose(e0, 0.7 * l) and np.array_equal(b, b0)
+    with pytest.raises(ValueError, match="contact_slack_m"):
+        ForceOptConfig(contact_slack_m=-0.001)
+
+
 VARIANTS = [
     {}, {"mode": "fixed"}, {"mode": "fixed", "fixed_reach": True}, {"limits": "paper"},
     {"prior": "paper"}, {"temporal_weight": 1.0}, {"optimise_trans": False},
     {"optimise_fingers": False}, {"optimise_global_rot": False, "optimise_trans": False},
     {"detach_kappa": True}, {"use_b": False, "use_lo": False}, {"use_e": False, "use_lr": False},
     {"contact_keypoints": False}, {"force_rel_threshold": 0.1, "force_persist": 1},
+    {"contact_slack_m": 0.003}, {"contact_slack_m": 0.003, "detach_kappa": True},
 ]
 
 

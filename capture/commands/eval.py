@@ -277,16 +277,9 @@ def _run_realistic(args, cfg, prior) -> int:
         return 0
     print(head)
     if args.eval_command == "ablation":
-        print(f"{'config':14s} {'MPJPE':>6s} {'PD':>6s} {'CIoU':>6s} | {'paper:':>6s} "
-              f"{'MPJPE':>6s} {'PD':>6s} {'CIoU':>6s} | {'ms/frame':>8s}")
         first = next(iter(out["rows"].values()))["all"]
-        lines = [("net only", first["before"], None)] + [
-            (n, r["all"]["after"], r["ms_per_frame"]) for n, r in out["rows"].items()]
-        for name, d, ms in lines:
-            p = ev.PAPER_ABLATION.get(name, (float("nan"),) * 3)
-            m = f"{ms:8.1f}" if ms is not None else f"{'':8s}"
-            print(f"{name:14s} {_fmt(d['mpjpe_mm'])} {_fmt(d['pd_mm'])} {_fmt(d['ciou_pct'])} | "
-                  f"{'':6s} {_fmt(p[0])} {_fmt(p[1])} {_fmt(p[2])} | {m}")
+        _print_ablation([("net only", first["before"], None)] + [
+            (n, r["all"]["after"], r["ms_per_frame"]) for n, r in out["rows"].items()])
         return 0
     row0 = next(iter(out["rows"].values()))
     for g in [k for k, v in row0.items() if isinstance(v, dict) and "before" in v]:
@@ -389,15 +382,24 @@ def run(args) -> int:
     first = next(iter(reps.values()))
     print(f"{first.sequences} sequences, {first.frames} frames; start noise "
           f"{first.noise_mm:.1f} mm (seed {first.seed})")
-    print(f"{'config':14s} {'MPJPE':>6s} {'PD':>6s} {'CIoU':>6s} | {'paper:':>6s} "
-          f"{'MPJPE':>6s} {'PD':>6s} {'CIoU':>6s} | {'ms/frame':>8s}")
-    rows = [("net only", first.before, None)] + [(n, r.after, r) for n, r in reps.items()]
-    for name, d, r in rows:
-        p = ev.PAPER_ABLATION.get(name, (float("nan"),) * 3)
-        ms = f"{r.ms_per_frame:8.1f}" if r else f"{'':8s}"
-        print(f"{name:14s} {_fmt(d['mpjpe_mm'])} {_fmt(d['pd_mm'])} {_fmt(d['ciou_pct'])} | "
-              f"{'':6s} {_fmt(p[0])} {_fmt(p[1])} {_fmt(p[2])} | {ms}")
+    _print_ablation([("net only", first.before, None)] +
+                    [(n, r.after, r.ms_per_frame) for n, r in reps.items()])
     return 0
+
+
+def _print_ablation(lines: list) -> None:
+    """The ablation table: (row name, metrics after, ms per frame or None) beside the paper's
+    rows, the name column as wide as the longest name."""
+    from recon import eval_refine as ev
+
+    w = max(14, *(len(n) for n, _, _ in lines))
+    print(f"{'config':{w}s} {'MPJPE':>6s} {'PD':>6s} {'CIoU':>6s} | {'paper:':>6s} "
+          f"{'MPJPE':>6s} {'PD':>6s} {'CIoU':>6s} | {'ms/frame':>8s}")
+    for name, d, ms in lines:
+        p = ev.PAPER_ABLATION.get(name, (float("nan"),) * 3)
+        m = f"{ms:8.1f}" if ms is not None else f"{'':8s}"
+        print(f"{name:{w}s} {_fmt(d['mpjpe_mm'])} {_fmt(d['pd_mm'])} {_fmt(d['ciou_pct'])} | "
+              f"{'':6s} {_fmt(p[0])} {_fmt(p[1])} {_fmt(p[2])} | {m}")
 
 
 class _Progress:
