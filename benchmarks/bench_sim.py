@@ -19,17 +19,27 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
+def _cpu_s() -> float:
+    """CPU seconds of this process and its finished children (user + system)."""
+    import resource
+
+    a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
+
+
 def _run(cfg, workers):
+    """(wall s, summaries, cores used on average) of one generation."""
     from recon.sim.generate import generate
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_sim_"))
     try:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _cpu_s()
         res = generate(tmp, cfg, workers=workers)
         wall = time.perf_counter() - t0
+        cores = (_cpu_s() - c0) / wall
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    return wall, res
+    return wall, res, cores
 
 
 def main() -> int:
@@ -58,17 +68,19 @@ def main() -> int:
     variants = {"full": variants[:1], "gt": variants[1:], "both": variants}[args.variant]
     for label, kw in variants:
         cfg = SimConfig(categories=cats, sequences=n_seq, frames=n_fr, **kw)
-        wall1, res = _run(cfg, 1)
+        wall1, res, cores1 = _run(cfg, 1)
         frames = sum(r["frames"] for r in res)
         parts = {k: sum(r[k] for r in res) / frames for k in ("t_sim", "t_occ", "t_depth", "t_io")}
         print(f"\n[{label}]")
-        print(f"  1 worker : {frames / wall1:.2f} frames/s ({wall1 / frames:.3f} s/frame): "
+        print(f"  1 worker : {frames / wall1:.2f} frames/s ({wall1 / frames:.3f} s/frame, "
+              f"{cores1:.2f} cores busy: in-process, Open3D's own threads): "
               + ", ".join(f"{k[2:]} {v:.3f}" for k, v in parts.items()) + " s/frame")
         load1 = os.getloadavg()[0]
-        wall2, _ = _run(cfg, 2)
+        wall2, _, cores2 = _run(cfg, 2)
         print(f"  2 workers: {frames / wall2:.2f} frames/s wall ({wall2 / frames:.3f} s/frame, "
-              f"incl. worker start-up): {wall1 / wall2:.2f}x one worker (target >= 1.7x; "
-              f"load average {load1:.1f} / {os.getloadavg()[0]:.1f} after the 1- / 2-worker run)")
+              f"incl. worker start-up; {cores2:.2f} cores busy): {wall1 / wall2:.2f}x one worker "
+              f"(target >= 1.7x), {wall1 / wall2 * cores1:.2f}x per core of the one-worker run; "
+              f"load average {load1:.1f} / {os.getloadavg()[0]:.1f} after the 1- / 2-worker run")
         est1 = target * wall1 / frames / 60
         est2 = target * wall2 / frames / 60
         print(f"  extrapolated 100 sequences x 60 frames: 1 worker {est1:.1f} min, 2 workers "

@@ -92,3 +92,31 @@ def test_presets_and_bad_names():
     assert (SimConfig(camera="photoneo").width, SimConfig().width) == (1032, 640)
     with pytest.raises(ValueError, match="--camera"):
         SimConfig(camera="kinect")
+
+
+def test_the_ray_window_holds_every_hit_and_its_neighbours():
+    """render_points casts only the window of the meshes' projection: every ray of the whole
+    image that hits lies inside it with a pixel to spare (so the per-pixel steps see the same
+    neighbours), the depth image is empty outside it, and a mesh behind the camera gets the
+    whole image."""
+    import open3d as o3d
+
+    oak = cam.camera_preset("oak")
+    c = _camera(oak)
+    bar, quad = _bar(-0.03, 0.01, 0.4, 0.45, y=0.05), _quad(0.6, half=0.08)
+    meshes = [bar, (quad[0] + [0.05, 0.02, 0.0], quad[1])]
+    scene = o3d.t.geometry.RaycastingScene()
+    for v, f in meshes:
+        scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)),
+                            o3d.core.Tensor(f.astype(np.uint32)))
+    _, _, rays = cam._rays(c)
+    hit = np.isfinite(scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()).reshape(100, 160)
+    rows, cols = cam._ray_window(c, [v for v, _ in meshes])
+    r, k = np.nonzero(hit)
+    assert len(r) > 200 and (rows.stop - rows.start) * (cols.stop - cols.start) < 0.5 * hit.size
+    assert r.min() >= rows.start + 1 and r.max() <= rows.stop - 2
+    assert k.min() >= cols.start + 1 and k.max() <= cols.stop - 2
+    _, depth = cam.render_points(c, meshes, np.random.default_rng(0), noise=False)
+    assert np.array_equal(depth > 0, hit)
+    behind = [(bar[0] - [0, 0, 0.5], bar[1])]
+    assert cam._ray_window(c, [v for v, _ in behind]) == (slice(0, 100), slice(0, 160))

@@ -165,8 +165,16 @@ def render_points(cam: VirtualCamera, meshes: list[tuple[np.ndarray, np.ndarray]
                             o3d.core.Tensor(np.asarray(f, np.uint32)))
     dirs_c, dirs_w, rays = _rays(cam)
     T_wc = cam.T_wc
-    hit = scene.cast_rays(rays)
-    z = hit["t_hit"].numpy().reshape(H, W).astype(np.float64)   # depth, since dir_c.z = 1
+    # only the window of the meshes' projection: no ray outside it can hit (most of a 640 x 400
+    # image misses, and casting and filtering all of it was most of the frame's memory
+    # traffic); a hit's 4-neighbours lie inside it (one pixel of margin), so every per-pixel
+    # step below gives what it gives on the whole image
+    rows, cols = _ray_window(cam, [v for v, _ in meshes])
+    dirs_c, dirs_w = dirs_c[rows, cols], dirs_w[rows, cols]
+    win = rays.reshape(H, W, 6)[rows, cols]
+    h, w = win.shape[:2]
+    hit = scene.cast_rays(o3d.core.Tensor(np.ascontiguousarray(win.reshape(-1, 6))))
+    z = hit["t_hit"].numpy().reshape(h, w).astype(np.float64)   # depth, since dir_c.z = 1
     valid = np.isfinite(z)
     z = np.where(valid, z, 0.0)
     if noise:
@@ -179,9 +187,9 @@ def render_points(cam: VirtualCamera, meshes: list[tuple[np.ndarray, np.ndarray]
         p_drop = np.clip((cfg.grazing_cos - cosang) / max(0.5 * cfg.grazing_cos, 1e-12), 0.0, 1.0)
         zf = np.where(valid, z, 1e3)   # missing = far (finite: no inf - inf)
         zp = np.pad(zf, 1, mode="edge")
-        jump = np.zeros((H, W), bool)
+        jump = np.zeros((h, w), bool)
         for dy, dx in ((0, 1), (1, 0), (0, -1), (-1, 0)):
-            nb = zp[1 + dy:1 + dy + H, 1 + dx:1 + dx + W]
+            nb = zp[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
             jump |= np.abs(nb - zf) > cfg.edge_jump
         u = rng.random((len(idx), 3))
         drop = (u[:, 0] < p_drop) | (jump.reshape(-1)[idx] & (u[:, 1] < cfg.edge_drop)) \
@@ -210,14 +218,35 @@ def render_points(cam: VirtualCamera, meshes: list[tuple[np.ndarray, np.ndarray]
         zi = zi_new
         z = z.reshape(-1)
         z[idx] = zi
-        z = z.reshape(H, W)
+        z = z.reshape(h, w)
         v = valid.reshape(-1)
         v[idx[drop]] = False
-        valid = v.reshape(H, W)
+        valid = v.reshape(h, w)
     z = np.where(valid, z, 0.0)
     pc = dirs_c[valid] * z[valid, None]
     pw = pc @ T_wc[:3, :3].T + T_wc[:3, 3]
-    return pw, z.astype(np.float32)
+    depth = np.zeros((H, W), np.float32)
+    depth[rows, cols] = z
+    return pw, depth
+
+
+def _ray_window(cam: VirtualCamera, vertices: list[np.ndarray]) -> tuple[slice, slice]:
+    """The pixel rows and columns whose rays can hit a triangle of these vertices (world, m):
+    their projection's bounding box with a pixel of margin (a triangle in front of the camera
+    projects inside its vertices' box); the whole image when a vertex is not in front."""
+    K = cam.intrinsics
+    H, W = K.height, K.width
+    v = np.concatenate([np.asarray(x, np.float64).reshape(-1, 3) for x in vertices])
+    v = v @ cam.T_cw[:3, :3].T + cam.T_cw[:3, 3]
+    if len(v) == 0 or not np.all(v[:, 2] > 1e-6):
+        return slice(0, H), slice(0, W)
+    u = K.fx * v[:, 0] / v[:, 2] + K.cx       # pixel (r, c) has its ray through c + 0.5, r + 0.5
+    w = K.fy * v[:, 1] / v[:, 2] + K.cy
+    c0 = int(np.clip(np.floor(u.min() - 0.5) - 1, 0, W))
+    c1 = int(np.clip(np.ceil(u.max() - 0.5) + 2, c0, W))
+    r0 = int(np.clip(np.floor(w.min() - 0.5) - 1, 0, H))
+    r1 = int(np.clip(np.ceil(w.max() - 0.5) + 2, r0, H))
+    return slice(r0, r1), slice(c0, c1)
 
 
 def _jump_neighbour(zf: np.ndarray, valid: np.ndarray, jump: float) -> np.ndarray:
@@ -253,12 +282,10 @@ def _shadowed(scene, cam: VirtualCamera, p_cam: np.ndarray, o3d) -> np.ndarray:
 
 
 def _rays(cam: VirtualCamera):
-    """Per-pixel ray directions (camera and world frame, z_cam = 1) and the Open3D ray tensor,
-    computed once per camera (cached on the instance)."""
+    """Per-pixel ray directions (camera and world frame, z_cam = 1; (H, W, 3)) and the rays
+    (H * W, 6) float32, computed once per camera (cached on the instance)."""
     cache = cam.__dict__.get("_rays")
     if cache is None:
-        import open3d as o3d
-
         K = cam.intrinsics
         uu, vv = np.meshgrid(np.arange(K.width) + 0.5, np.arange(K.height) + 0.5)
         dirs_c = np.stack([(uu - K.cx) / K.fx, (vv - K.cy) / K.fy, np.ones_like(uu)], -1)
@@ -266,7 +293,7 @@ def _rays(cam: VirtualCamera):
         dirs_w = dirs_c @ T_wc[:3, :3].T
         origin = np.broadcast_to(T_wc[:3, 3], dirs_w.shape)
         rays = np.concatenate([origin, dirs_w], -1).reshape(-1, 6).astype(np.float32)
-        cache = (dirs_c, dirs_w, o3d.core.Tensor(rays))
+        cache = (dirs_c, dirs_w, rays)
         object.__setattr__(cam, "_rays", cache)
     return cache
 
