@@ -112,6 +112,24 @@ class Block:
                                    f"(A={self.A}, b={self.b}, k={self.k}, d={self.d})")
 
 
+@lru_cache(maxsize=16)
+def _block_index(layout: tuple) -> np.ndarray:
+    """``GloveCalibration.block_index`` for blocks ((r0, r1), (c0, c1)), ...: the nearest block
+    of each cell (Chebyshev distance in cells, ties to the first listed)."""
+    rr, cc = np.mgrid[0:ROWS, 0:COLS]
+    best = np.full((ROWS, COLS), np.inf)
+    idx = np.zeros((ROWS, COLS), dtype=np.int64)
+    for i, ((r0, r1), (c0, c1)) in enumerate(layout):
+        dr = np.maximum(np.maximum(r0 - rr, rr - (r1 - 1)), 0)
+        dc = np.maximum(np.maximum(c0 - cc, cc - (c1 - 1)), 0)
+        dist = np.maximum(dr, dc).astype(float)
+        better = dist < best
+        idx[better] = i
+        best[better] = dist[better]
+    idx.setflags(write=False)
+    return idx
+
+
 @dataclass
 class GloveCalibration:
     """Block calibration table plus optional tare and taxel mask.
@@ -161,17 +179,9 @@ class GloveCalibration:
     # ---- per-taxel parameter maps -----------------------------------------------------------
     def block_index(self) -> np.ndarray:
         """(24, 48) index of the block whose parameters each cell uses."""
-        rr, cc = np.mgrid[0:ROWS, 0:COLS]
-        best = np.full((ROWS, COLS), np.inf)
-        idx = np.zeros((ROWS, COLS), dtype=np.int64)
-        for i, blk in enumerate(self.blocks):
-            dr = np.maximum(np.maximum(blk.rows[0] - rr, rr - (blk.rows[1] - 1)), 0)
-            dc = np.maximum(np.maximum(blk.cols[0] - cc, cc - (blk.cols[1] - 1)), 0)
-            dist = np.maximum(dr, dc).astype(float)
-            better = dist < best
-            idx[better] = i
-            best[better] = dist[better]
-        return idx
+        # every force conversion needs it (a glove frame, a view refresh): computed once per
+        # block layout, not per call (0.7 ms of a 1.1 ms conversion with 38 blocks)
+        return _block_index(tuple((tuple(b.rows), tuple(b.cols)) for b in self.blocks)).copy()
 
     def block_params(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Per-cell (A, b, k, d) from the block table alone, each (24, 48) float64."""

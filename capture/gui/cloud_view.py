@@ -12,6 +12,8 @@ import numpy as np
 import pyqtgraph as pg
 from PySide6 import QtCore, QtGui, QtWidgets
 
+from .plot_items import set_image
+
 MAX_DRAW_POINTS = 20000
 DEFAULT_WORKSPACE = ((-0.3, -0.3, 0.2), (0.3, 0.3, 1.2))   # (min xyz, max xyz) metres, camera frame
 DEPTH_RANGE_M = (0.2, 1.2)
@@ -259,8 +261,7 @@ class CloudView(QtWidgets.QWidget):
             order = np.argsort(-z)          # far first, so the nearest point wins the pixel
             u, v, z = u[order], v[order], z[order]
             img[v, u] = (depth_colors(z) * 255).astype(np.uint8)
-        self.image2d.setImage(img, autoLevels=False)
-        self.image2d.setRect(QtCore.QRectF(x0, y0, x1 - x0, y1 - y0))
+        set_image(self.image2d, img, (x0, y0, x1 - x0, y1 - y0))
 
     def set_meshes(self, meshes: dict | None) -> None:
         """meshes: {"hand": (V (n,3), F (m,3)), "object": (V, F)} metres, or None to clear."""

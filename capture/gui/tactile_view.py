@@ -26,6 +26,7 @@ from PySide6 import QtCore, QtGui, QtWidgets
 from drivers.glove_convert import GloveCalibration, default_calibration
 from drivers.glove_layout import GloveLayout, default_layout
 from drivers.glove_spec import ADC_MAX, COLS, ROWS, V_FULL_SCALE
+from .plot_items import SteppedYRange, set_image
 
 FORCE_RANGES = (10.0, 50.0, 200.0, 1000.0)
 DEFAULT_FORCE_MAX = 50.0
@@ -209,6 +210,10 @@ class TactileView(QtWidgets.QWidget):
         self.force_plot.setMouseEnabled(False, False)
         self.force_plot.hideButtons()
         self.force_curve = self.force_plot.plot(pen=pg.mkPen((255, 170, 60), width=2))
+        # fixed time axis, y in 1-2-5 steps: no re-ranging and new ticks on every frame
+        self.force_plot.setXRange(-HISTORY_S, 0.0, padding=0.02)
+        self.force_plot.disableAutoRange()
+        self.force_y = SteppedYRange(self.force_plot)
 
         # heatmap on top (the array is 2:1 wide), hand regions and total force side by side below
         lower = QtWidgets.QSplitter(QtCore.Qt.Orientation.Horizontal)
@@ -310,12 +315,12 @@ class TactileView(QtWidgets.QWidget):
         mask = self.calib.mask
         if mask is not None:
             rgba[mask & self.layout_.connected] = MASKED_RGBA
-        self.image.setImage(rgba, levels=None, autoLevels=False)
-        self.image.setRect(QtCore.QRectF(0, 0, COLS, ROWS))
+        set_image(self.image, rgba, (0, 0, COLS, ROWS))
         self.region_means = self.layout_.region_means(vals, mask)
         self.hand.set_region_colors(to_colors(self.region_means, lo, hi, self.lut))
         if self.history:
             h = np.asarray(self.history)
             self.force_curve.setData(h[:, 0] - h[-1, 0], h[:, 1])
+            self.force_y.update(h[:, 1])
         peak = self.layout_.gather(vals).max()
         self.status.setText(f"peak {peak:.3g} {unit}   total force {self.total_force:.4g}")
