@@ -28,6 +28,12 @@ Penetration awareness: at every refresh each hand point gets a sign (inside / ou
 normal of its nearest object vertex; inside points see a negative signed distance in the barrier
 (which is then strongly repulsive) and keep a pair with their nearest vertex even beyond R.
 
+Two implementations of the same optimisation (``ForceOptConfig.backend``): ``numpy`` (the
+default; recon.force_opt_numpy: the keypoint path in float64 with every gradient written out,
+~5x faster for a streaming frame, where torch's per-op autograd overhead dominated) and
+``torch`` (autograd in ``dtype``; the vertices ablation and hand models without the numpy
+kinematics always use it). Tests hold the two to the same iterates.
+
 All lengths are metres in the object's frame (whatever frame the object vertices are given in;
 the hand model must pose into the same frame).
 """

@@ -112,9 +112,10 @@ class _Problem:
         return (self.p0 + (self.A[None] * x).sum(-1).reshape(B, 48),
                 self.t0 + x_tr * self.t_unit)
 
-    def objective(self, x_pose, x_tr, pose, tr, pts, pairs, grad: bool):
+    def objective(self, x_pose, x_tr, pose, tr, pts, state, pairs, grad: bool):
         """The per-frame terms (E, B, L_r, L_o, total), the batch total (+ the temporal term),
-        and with ``grad`` the gradients d total / d(x_pose, x_tr) through ``pts``'s state."""
+        and with ``grad`` the gradients d total / d(x_pose, x_tr) (``pts`` and ``state`` from
+        ``kin.points`` at ``pose``, ``tr``)."""
         cfg, B = self.cfg, self.frames
         P = pts.shape[1]
         diff = pts.reshape(-1, 3)[pairs["point"]] - pairs["v"]
@@ -157,7 +158,7 @@ class _Problem:
         g_diff = (g_l / l)[:, None] * diff
         g_pts = np.stack([np.bincount(pairs["point"], g_diff[:, i], B * P) for i in range(3)],
                          -1).reshape(B, P, 3)
-        g_kp, g_tr = self._state_vjp(g_pts)
+        g_kp, g_tr = self.kin.vjp(state, g_pts)
         g_pose += g_kp
         if temporal:
             g_th = np.zeros((B, 51))
@@ -174,11 +175,8 @@ class _Problem:
         return terms, total, (g_x * self.move, g_xtr)
 
     def points(self, pose, tr):
-        pts, self._state = self.kin.points(pose, tr, self.basis)
-        return pts
-
-    def _state_vjp(self, g_pts):
-        return self.kin.vjp(self._state, g_pts)
+        """The hand points (B, 22, 3) m at pose, tr and the state their gradient needs."""
+        return self.kin.points(pose, tr, self.basis)
 
 
 class _Adam:
@@ -225,11 +223,11 @@ def refine_numpy(hand, pose0, trans0, objects: ObjectBatch, forces, cfg: ForceOp
     pairs = None
     for it in range(iters + 1):
         pose, tr = pb.current(x_pose, x_tr)
-        pts = pb.points(pose, tr)
+        pts, state = pb.points(pose, tr)
         if it % cfg.refresh_every == 0 or pairs is None:
             pairs = pair_list(objects, pts, cfg, pb.point_force)
         last = it == iters
-        _, total, grads = pb.objective(x_pose, x_tr, pose, tr, pts, pairs, grad=not last)
+        _, total, grads = pb.objective(x_pose, x_tr, pose, tr, pts, state, pairs, grad=not last)
         history.append(total)
         if callback:
             callback(it, total)
@@ -241,9 +239,9 @@ def refine_numpy(hand, pose0, trans0, objects: ObjectBatch, forces, cfg: ForceOp
             x_tr = opt_t.step(x_tr, grads[1])
     # diagnostics with fresh pairs at the final pose
     pose, tr = pb.current(x_pose, x_tr)
-    pts = pb.points(pose, tr)
+    pts, state = pb.points(pose, tr)
     pairs = pair_list(objects, pts, cfg, pb.point_force)
-    terms, _, _ = pb.objective(x_pose, x_tr, pose, tr, pts, pairs, grad=False)
+    terms, _, _ = pb.objective(x_pose, x_tr, pose, tr, pts, state, pairs, grad=False)
     if iters == 0:  # nothing moved: hand back the prediction bit for bit
         pose, tr = pb.p0.copy(), pb.t0.copy()
     diag = {k: np.asarray(v, dtype=np.float64) for k, v in terms.items()}

@@ -1,17 +1,22 @@
-"""The 21 keypoints of a hand model and the gradient of a keypoint loss, in numpy float64.
+"""The 21 keypoints of a hand model (and skin-bound points) with the gradient of a loss on
+them, in numpy float64.
 
 ``HandModel.forward(..., with_mesh=False, with_taxels=False)`` through torch's autograd costs
 ~2.3 ms per forward + backward at batch 1 on the development machine (a few hundred tiny tensor
 ops, each paying autograd's bookkeeping); an inverse-kinematics solve needs several. The same
-numbers in numpy, with the gradient written out, cost a small fraction of that. Only the
-keypoints: no skin, taxels or region keypoints (the keypoints do not depend on pose blend
-shapes, so a MANO model with them gives the same joints).
+numbers in numpy, with the gradient written out, cost a small fraction of that.
+``KeypointKinematics``: only the 21 keypoints, no skin or taxels (the keypoints do not depend
+on pose blend shapes, so a MANO model with them gives the same joints).
 
 The gradient uses the rotation's left perturbation: turning joint j's local rotation into
 exp([e]) R_j (e in the parent's frame) turns every keypoint k that j moves about the posed joint
 p_j by the world vector w = G_parent(j) e, so dL/dw = sum_k (p_k - p_j) x dL/dp_k, and the
 axis-angle's gradient is J_l(theta_j)^T G_parent(j)^T dL/dw with J_l the left Jacobian of SO(3)
 (exp(theta + d) = exp(J_l(theta) d) exp(theta) to first order).
+
+``BoneLinearPoints`` does the same for points bound to the skin (the force-aware optimiser's
+region keypoints, recon.force_opt_numpy): linear in the bone transforms, so exact without
+skinning the mesh.
 
 Positions in metres in the model frame plus ``trans``; pose MANO axis-angle (B, 48).
 """
