@@ -170,9 +170,14 @@ class HotHandForward:
         the weighted centroid of region j's taxel anchors on the posed skin (still linear in
         the bone transforms, so exact and as cheap as the fixed region means).
         """
-        c = torch.as_tensor(np.asarray(weights, dtype=np.float64))
-        return (torch.einsum("bjt,tnk->bjnk", c, self._tx_P),
-                torch.einsum("bjt,tn->bjn", c, self._tx_w))
+        P, w = self._taxel_basis(weights)
+        return torch.as_tensor(P), torch.as_tensor(w)
+
+    def _taxel_basis(self, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``region_basis`` in numpy float64: (P (B, 22, 16, 3), w (B, 22, 16))."""
+        c = np.asarray(weights, dtype=np.float64)
+        return (np.einsum("bjt,tnk->bjnk", c, self._tx_P.numpy(), optimize=True),
+                np.einsum("bjt,tn->bjn", c, self._tx_w.numpy(), optimize=True))
 
     # ---- numpy keypoints with their gradient (recon.force_opt_numpy) ---------------------
     def numpy_points(self) -> BoneLinearPoints:
@@ -186,12 +191,8 @@ class HotHandForward:
                            ) -> tuple[np.ndarray, np.ndarray]:
         """``numpy_points().points``'s basis: the fixed region means (``weights`` None) or,
         for taxel weights (B, 22, T), the per-frame centroids ``region_basis`` gives."""
-        if weights is None:
-            P, w = self._kp_P.numpy(), self._kp_w.numpy()
-        else:
-            c = np.asarray(weights, dtype=np.float64)
-            P = np.einsum("bjt,tnk->bjnk", c, self._tx_P.numpy(), optimize=True)
-            w = np.einsum("bjt,tn->bjn", c, self._tx_w.numpy(), optimize=True)
+        P, w = ((self._kp_P.numpy(), self._kp_w.numpy()) if weights is None
+                else self._taxel_basis(weights))
         return self.numpy_points().basis(P, w)
 
     def numpy_limits(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

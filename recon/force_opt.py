@@ -723,6 +723,16 @@ def robust_has_force(reg: np.ndarray, cfg: ForceOptConfig, hand=None,
     return has
 
 
+def moving_entries(cfg: ForceOptConfig) -> np.ndarray:
+    """(48,) 1 for the pose entries that move (global rotation, fingers), 0 for frozen ones."""
+    move = np.zeros(48)
+    if cfg.optimise_global_rot:
+        move[:3] = 1
+    if cfg.optimise_fingers:
+        move[3:] = 1
+    return move
+
+
 def _variables(pb: _Problem, init_pose, init_trans) -> _Variables:
     """The optimisation variables at the warm start (zero: the prediction itself)."""
     cfg, B, dtype = pb.cfg, pb.frames, pb.dtype
@@ -732,11 +742,7 @@ def _variables(pb: _Problem, init_pose, init_trans) -> _Variables:
         x_pose = torch.linalg.solve(pb.A[None], dp[..., None])[..., 0].reshape(B, 48)
     x_tr = ((_as_tensor(init_trans, dtype, (3,), "init_trans") - pb.t0) / pb.t_unit
             if init_trans is not None else torch.zeros_like(pb.t0))
-    move = torch.zeros(48, dtype=dtype)
-    if cfg.optimise_global_rot:
-        move[:3] = 1
-    if cfg.optimise_fingers:
-        move[3:] = 1
+    move = torch.as_tensor(moving_entries(cfg), dtype=dtype)
     x_pose = (x_pose * move).requires_grad_(True)   # frozen entries stay at the prediction
     x_tr.requires_grad_(True)
     params = []

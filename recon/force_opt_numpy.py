@@ -20,8 +20,8 @@ from typing import Callable
 import numpy as np
 import torch
 
-from .force_opt import (ForceOptConfig, ObjectBatch, RefineResult, as_batch, pair_list,
-                        point_forces, prior_parameterisation)
+from .force_opt import (ForceOptConfig, ObjectBatch, RefineResult, as_batch, moving_entries,
+                        pair_list, point_forces, prior_parameterisation)
 from .hand.keypoint_kinematics import limit_loss_grad
 
 _EPS_L = 1e-14
@@ -95,11 +95,7 @@ class _Problem:
         self.A = A.numpy()
         self.twist = np.asarray(hand.twist_axes, dtype=np.float64)
         self.limits = hand.numpy_limits() if cfg.limits == "model" else None
-        self.move = np.zeros(48)
-        if cfg.optimise_global_rot:
-            self.move[:3] = 1
-        if cfg.optimise_fingers:
-            self.move[3:] = 1
+        self.move = moving_entries(cfg)
 
     @property
     def frames(self) -> int:

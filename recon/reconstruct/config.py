@@ -38,9 +38,9 @@ class ReconstructConfig:
     """Frames tracked, then refined in one batch (the unit written between flushes). The
     batched refinement's result does not depend on the chunk beyond float rounding (Adam is
     per frame; bit-identical poses at 16, 32 and 64 on a 64-frame simulated sequence), its cost
-    does: 31 / 20 / 13 ms per frame at 16 / 32 / 64 frames (tactile, keypoint pairs, one
-    thread). 64 loses at most ~6 s of work to a crash, and a GUI batch run shows frames in
-    steps of 64."""
+    does: 31 / 20 / 13 ms per frame at 16 / 32 / 64 frames on the torch path (tactile, keypoint
+    pairs, one thread; the numpy path: ~5 ms per frame at 64). 64 loses at most ~6 s of work
+    to a crash, and a GUI batch run shows frames in steps of 64."""
     threads: int | None = None
     """Torch threads of the network (None: leave torch's setting; a Ray actor sets its CPUs)."""
     mesh_resolution: int | None = None
