@@ -23,7 +23,7 @@ from sessions.record_types import LIVE_READER_FLUSH_INTERVAL_S
 
 pytestmark = pytest.mark.gui
 FRAMES = R.FRAMES
-BATCH_FRAMES = 12
+BATCH_FRAMES = 36   # a resumed run must still be going when Cancel lands (12 frames could finish first)
 
 
 @pytest.fixture(scope="module")
@@ -224,6 +224,9 @@ def test_nearlive_while_recording(qtbot, window, tmp_path, sim_session):
     assert "hand" in v.view_after.scene.meshes and v.view_after.scene.points is not None
     t_live = time.monotonic_ns()
     assert v.nearlive_last["t_frame_ns"] <= t_live
+    # record over a second whatever the worker's speed (a fast worker returns its frames early)
+    qtbot.waitUntil(lambda: w.recording.last_status is not None
+                    and w.recording.last_status.streams["glove"].frames > 60, timeout=20000)
     w.recording.toggle()
     qtbot.waitUntil(lambda: not w.recording.is_recording and not w.recording._busy, timeout=20000)
     qtbot.waitUntil(lambda: not v.nearlive.running, timeout=15000)
