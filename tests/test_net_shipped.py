@@ -9,8 +9,8 @@ import pytest
 from recon.net.tracker import SHIPPED
 
 # measured on this sequence with the shipped checkpoint (docs/network.md), with a margin
-IOU_FLOOR_PCT = 50.0         # measured 69.9 %
-MPJPE_CEILING_MM = 50.0      # measured 39.8 mm (an untrained cpu net votes ~170 mm off)
+IOU_FLOOR_PCT = 60.0         # measured 75.4 % (the previous checkpoint, 18b: 69.9 %)
+MPJPE_CEILING_MM = 30.0      # measured 16.9 mm (18b: 39.8; an untrained cpu net votes ~170 mm off)
 
 pytestmark = pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped checkpoint")
 

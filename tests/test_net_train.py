@@ -41,10 +41,15 @@ def test_training_lowers_the_loss_and_resume_continues_identically(sim, tmp_path
 
 def test_capture_train_command(sim, tmp_path):
     from helpers import assert_one_line_error, run_capture
+    from recon.net.checkpoint import read_header
     r = run_capture("train", "--data", str(sim), "--config", "tiny", "--epochs", "1",
-                    "--out", str(tmp_path / "run"), "--quiet", timeout=300)
+                    "--vote-weight", "0.5", "--out", str(tmp_path / "run"), "--quiet", timeout=300)
     assert r.returncode == 0, r.stderr
     assert "trained 1 epochs" in r.stdout and (tmp_path / "run" / "last.safetensors").is_file()
+    stored = read_header(tmp_path / "run" / "last.safetensors")["config"]
+    assert stored.loss.vote == 0.5 and stored.same_model(NetConfig.tiny())
+    assert_one_line_error(run_capture("train", "--data", str(sim), "--config", "tiny",
+                                      "--vote-weight", "-1", "--out", str(tmp_path / "neg"), "--quiet"))
     bad = run_capture("train", "--data", str(tmp_path / "nothing"), "--config", "tiny",
                       "--out", str(tmp_path / "x"), "--quiet")
     assert_one_line_error(bad)
@@ -76,6 +81,17 @@ def test_fine_tune_from_a_checkpoint_at_a_scaled_rate(sim, tmp_path):
     w_fine = torch.cat([p.flatten() for p in net.parameters()])
     w_res = torch.cat([p.flatten() for p in load_checkpoint(resumed.checkpoint)[0].parameters()])
     assert not torch.allclose(w_fine, w_res)
+    # --init (ck: the base run, now at epoch 2) may change the training-only settings (here
+    # the vote loss), not the network
+    from dataclasses import replace
+    tiny = NetConfig.from_dict(_net())
+    voting = replace(tiny, loss=replace(tiny.loss, vote=0.5)).to_dict()
+    v = train(TrainConfig(str(sim), str(tmp_path / "vote"), voting, epochs=3, seed=1, init=ck, **FAST))
+    assert v.history[-1]["vote"] > 0
+    assert load_checkpoint(v.checkpoint)[0].cfg.loss.vote == 0.5
+    wider = replace(tiny, feat_dim=2 * tiny.feat_dim).to_dict()
+    with pytest.raises(ValueError, match="differs from --config"):
+        train(TrainConfig(str(sim), str(tmp_path / "wide"), wider, epochs=3, seed=1, init=ck, **FAST))
     with pytest.raises(ValueError, match="epochs must be larger"):
         train(TrainConfig(str(sim), str(tmp_path / "again"), _net(), epochs=1, seed=1, init=ck, **FAST))
     with pytest.raises(ValueError, match="no such checkpoint"):

@@ -223,3 +223,31 @@ def test_workspace_crop_mask():
         ref = np.all((p >= lo) & (p <= hi), axis=1) & np.isfinite(p).all(1)
         got = in_box(p, lo, hi)
         assert np.array_equal(got, ref) and 100 < got.sum() < 5000 and got[:10].all()
+
+
+def test_the_cloud_fit_is_the_refinements_first_step(session, model):
+    """Fed a cloud of the network hand's own skin shifted by 1 cm, the first step moves the
+    hand by about that much (a frame without an object mesh: the refined hand is the fitted
+    one); disabled, or with --refine off, the hand stays the network's."""
+    from recon.reconstruct.pipeline import refine_chunk
+    tr = model.tracker
+    tr.reset()
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-0.1, 0.1, (2000, 3)) + [0, 0, 0.5]
+    from dataclasses import replace
+    # no object mesh: no point is the object's, and the force-aware step leaves the frame alone
+    pred = replace(tr.step(pts, None), mesh_vertices=np.zeros((0, 3)), mesh_faces=np.zeros((0, 3), int))
+    _, v = model.hand.posed(pred.pose[None], pred.trans[None])
+    shift = np.array([0.01, 0.0, 0.0])
+    cloud = [v[0] + shift]
+    base = {}
+    on = refine_chunk(model, [pred], [None], "fixed", R.fast_config(**base), clouds=cloud)[0]
+    moved = on.refined.trans - np.asarray(pred.trans, np.float64)
+    assert 0.006 < moved[0] < 0.014 and abs(moved[1]) < 0.004 and abs(moved[2]) < 0.004, moved
+    assert on.refine_ms > 0
+    off = refine_chunk(model, [pred], [None], "fixed",
+                       R.fast_config(cloud_fit={"enabled": False}, **base), clouds=cloud)[0]
+    assert np.allclose(off.refined.trans, pred.trans, atol=1e-9)
+    none = refine_chunk(model, [pred], [None], "fixed", R.fast_config(refine="off", **base),
+                        clouds=cloud)[0]
+    assert np.allclose(none.refined.pose, pred.pose, atol=1e-9)

@@ -22,6 +22,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--max-frames", type=integer(min=1), metavar="N", help="frames per sequence")
     p.add_argument("--chunk", type=integer(min=1),
                    help="frames refined per batch (default: ReconstructConfig's)")
+    p.add_argument("--no-cloud-fit", action="store_true",
+                   help="refine without the cloud fit (the force-aware optimisation alone)")
     p.add_argument("--iou-samples", type=integer(min=100_000), default=100_000)
     p.add_argument("--json", action="store_true",
                    help='one JSON object: {"net", "tactile", "fixed", "ms_per_frame", "frames", ...}')
@@ -42,7 +44,7 @@ def run(args) -> int:
 
     if not Path(args.data).is_dir():
         raise CommandError(f"--data {args.data}: no such directory")
-    cfg = ReconstructConfig(model=args.model,
+    cfg = ReconstructConfig(model=args.model, cloud_fit={"enabled": False} if args.no_cloud_fit else {},
                             **({} if args.chunk is None else {"chunk": args.chunk}))
     try:
         model = load_model(cfg.model, cfg)

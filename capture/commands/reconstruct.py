@@ -35,6 +35,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", metavar="PATH", help="tracking-net checkpoint (default: the shipped one)")
     p.add_argument("--refine", choices=("tactile", "fixed", "off"), default="tactile",
                    help="force-aware refinement (default tactile; sessions without a glove run fixed)")
+    p.add_argument("--no-cloud-fit", action="store_true",
+                   help="skip the refinement's first step, the hand fitted to the depth cloud")
     p.add_argument("--frames", type=_frames, metavar="A:B", help="only camera frames A..B-1")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--resume", action="store_true", help="continue partial results")
@@ -72,7 +74,8 @@ def run(args) -> int:
     try:
         chunk = {} if args.chunk is None else {"chunk": args.chunk}
         cfg = ReconstructConfig(refine=args.refine, frames=args.frames, model=args.model,
-                                max_skew_ms=args.max_skew_ms, threads=args.threads, **chunk)
+                                max_skew_ms=args.max_skew_ms, threads=args.threads,
+                                cloud_fit={"enabled": False} if args.no_cloud_fit else {}, **chunk)
     except ValueError as e:
         raise CommandError(first_line(e), 2) from None
     rows = []

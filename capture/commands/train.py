@@ -46,6 +46,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "epochs count on from its epoch")
     p.add_argument("--lr-scale", type=float, default=1.0, metavar="X",
                    help="multiply the config's learning rates (e.g. 0.2 to fine-tune --init)")
+    p.add_argument("--vote-weight", type=float, default=None, metavar="W",
+                   help="weight of the per-point vote loss (default: the config's; 0 = the "
+                        "paper's objective; docs/network.md)")
     p.add_argument("--max-sequences", type=integer(min=1), default=None,
                    help="use at most this many sequences per split")
     p.add_argument("--threads", type=integer(min=1), default=None, help="torch threads")
@@ -59,7 +62,13 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         data = args.data[0] if len(args.data) == 1 else list(args.data)
-        cfg = TrainConfig(data=data, out=args.out, net=args.config, epochs=args.epochs,
+        net = args.config
+        if args.vote_weight is not None:
+            from dataclasses import replace
+            from recon.net.config import NetConfig
+            base = NetConfig.preset(args.config)
+            net = replace(base, loss=replace(base.loss, vote=args.vote_weight)).to_dict()
+        cfg = TrainConfig(data=data, out=args.out, net=net, epochs=args.epochs,
                           seed=args.seed, resume=args.resume, max_sequences=args.max_sequences,
                           threads=args.threads, val_data=args.val_data,
                           augment=None if args.no_augment else {}, val_every=args.val_every,

@@ -9,17 +9,24 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields, replace
 
 PLANES = ("triplane", "volume")
+TRAINING_ONLY = ("loss", "loss_unit", "vote_radius", "hand_lr_scale", "lr", "batch_size")
+"""NetConfig fields that only shape training (the weights' meaning is the same under any)."""
 
 
 @dataclass
 class LossWeights:
     """The paper's loss weights: L = lambda_f L_flow + lambda_S L_SDF + lambda_H L_Hand +
-    lambda_C L_C."""
+    lambda_C L_C, and one of ours, ``vote`` (0 = the paper's objective)."""
 
     flow: float = 0.01
     sdf: float = 0.5
     hand: float = 1.0
     contact: float = 0.05
+    vote: float = 0.0
+    """Weight of the per-point vote loss (``recon.net.hand_decoder.vote_loss``): every point
+    within ``NetConfig.vote_radius`` of a keypoint is told its own offset to it, as PVN3D and
+    VoteNet train their votes. Not in the paper, whose L_Hand only scores the weighted sum of
+    the votes: one gradient per keypoint, spread over all points by the softmax."""
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -101,6 +108,9 @@ class NetConfig:
     error in units^2). The paper's weights were set in HOT's normalised frame (object scale
     ~0.2 m); in metres the hand term (~5e-3 m^2) is drowned by the others. The cpu preset
     measures in half_extent units."""
+    vote_radius: float = 0.08
+    """Points within this distance (m) of a keypoint are supervised on their offset to it by
+    the vote loss (loss weight ``vote``)."""
     hand_lr_scale: float = 1.0
     """Learning-rate multiplier of the hand decoder: its mean offsets are output biases that
     Adam moves by ~lr per step, i.e. a few thousand steps to reach the ~70 mm from the cloud's
@@ -129,7 +139,7 @@ class NetConfig:
                                                                        "mesh_resolution") else 1):
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
         for name in ("half_extent", "contact_lc", "lr", "force_scale", "loss_unit",
-                     "hand_lr_scale"):
+                     "hand_lr_scale", "vote_radius"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not 0 < v < float("inf"):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
@@ -158,6 +168,12 @@ class NetConfig:
         if self.decoder_layers < 2:
             raise ValueError("decoder_layers must be >= 2")
         return self
+
+    def same_model(self, other: "NetConfig") -> bool:
+        """The same network (every field but the training-only ones, ``TRAINING_ONLY``): a
+        checkpoint of one can be trained on under the other."""
+        a, b = self.to_dict(), other.to_dict()
+        return all(a[k] == b[k] for k in a if k not in TRAINING_ONLY)
 
     # presets -------------------------------------------------------------------------------
     @classmethod

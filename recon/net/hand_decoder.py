@@ -74,3 +74,16 @@ def hand_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """The paper's L_Hand = ||J_h - J_h*||_2^2: squared keypoint error (m^2), summed over the
     three coordinates, mean over keypoints and the batch."""
     return ((pred - target) ** 2).sum(-1).mean()
+
+
+def vote_loss(votes: HandVotes, points: torch.Tensor, target: torch.Tensor,
+              radius: float) -> torch.Tensor:
+    """Per-point vote loss (PVN3D / VoteNet style; not in the paper): mean over the (point,
+    keypoint) pairs with ||P_i - J*_k|| < ``radius`` (m) of ||P_i + o_ik - J*_k|| (m). Points
+    (B, N, 3) are those the votes live on, target (B, K, 3) m; 0 when no point is that near.
+    Each point learns where the keypoints around it are, a dense signal that the weighted sum
+    of L_Hand gives only through the softmax."""
+    d = target[:, None] - points[:, :, None]                      # (B, N, K, 3) P_i -> J*_k
+    near = (d.norm(dim=-1) < radius).to(points)                   # (B, N, K)
+    err = (votes.offsets - d).norm(dim=-1)
+    return (err * near).sum() / near.sum().clamp_min(1.0)

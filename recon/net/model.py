@@ -29,7 +29,7 @@ from .config import NetConfig
 from .contact import ContactClassifier, classifier_loss, contact_loss, taxel_forces
 from .flow import FlowModule, FlowOutput, flow_loss
 from .fusion import Fusion
-from .hand_decoder import HandDecoder, HandVotes, hand_loss
+from .hand_decoder import HandDecoder, HandVotes, hand_loss, vote_loss
 from .object_decoder import ObjectDecoder
 from .pointnet2 import LevelIndices, PointNet2
 
@@ -158,7 +158,8 @@ class LossTerms:
 def losses(cfg: NetConfig, out: NetOutput, prev_points: torch.Tensor, sdf_target: torch.Tensor,
            joints_target: torch.Tensor, contact: torch.Tensor | None = None) -> LossTerms:
     """L = lambda_f L_flow + lambda_S L_SDF + lambda_H L_Hand + lambda_C L_C (+ the contact
-    classifier's BCE, weight lambda_C, when ``contact`` labels are given).
+    classifier's BCE, weight lambda_C, when ``contact`` labels are given; + the per-point vote
+    loss, weight ``vote``, when it is not 0).
 
     sdf_target (B, M) m at the forward's queries; joints_target (B, 21, 3) m input frame;
     contact (B, M) bool c_x at the queries (from the glove on the ground-truth or predicted
@@ -170,6 +171,9 @@ def losses(cfg: NetConfig, out: NetOutput, prev_points: torch.Tensor, sdf_target
          "sdf": (out.sdf - sdf_target).abs().mean(),
          "hand": hand_loss(out.votes.keypoints, joints_target)}
     total = (w.flow * t["flow"] + w.sdf * t["sdf"]) / u + w.hand * t["hand"] / u ** 2
+    if w.vote:
+        t["vote"] = vote_loss(out.votes, out.current.points, joints_target, cfg.vote_radius)
+        total = total + w.vote * t["vote"] / u
     if contact is not None:
         t["contact"] = contact_loss(out.sdf, contact)
         t["classifier"] = classifier_loss(out.contact_logits, contact)

@@ -31,7 +31,7 @@ from .config import NetConfig
 from .data import Augment, HotPairs, SampleConfig, as_roots, collate, split_sequences
 from .model import TrackingNet, losses
 
-LOG_FIELDS = ("epoch", "seconds", "loss", "flow", "sdf", "hand", "contact", "classifier",
+LOG_FIELDS = ("epoch", "seconds", "loss", "flow", "sdf", "hand", "contact", "classifier", "vote",
               "val_kp_mm", "val_sdf_mm", "val_iou_pct", "val_cd_mm", "val_mpjpe_mm")
 
 
@@ -157,8 +157,9 @@ def train(cfg: TrainConfig, progress=None) -> TrainResult:
     if resuming or cfg.init is not None:
         src = last if resuming else Path(cfg.init)
         net, meta, extra = load_checkpoint(src)
-        if net.cfg != ncfg:
+        if not (net.cfg == ncfg if resuming else net.cfg.same_model(ncfg)):
             raise ValueError(f"{src}: the checkpoint's net config differs from --config")
+        net.cfg = ncfg       # --init may change the training-only settings (loss weights, rates)
         net.train()
         params = list(net.parameters())
         opt = _adam(net, ncfg, cfg.lr_scale)

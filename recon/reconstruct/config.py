@@ -60,6 +60,9 @@ class ReconstructConfig:
     frames before it are kept)."""
     force_opt: dict = field(default_factory=dict)
     """Overrides of recon.force_opt.ForceOptConfig (its ``mode`` comes from ``refine``)."""
+    cloud_fit: dict = field(default_factory=dict)
+    """Overrides of recon.cloud_fit.CloudFitConfig: the hand fitted to the frame's cloud, the
+    refinement's first step (``{"enabled": False}``: the force-aware optimisation alone)."""
 
     def __post_init__(self) -> None:
         if self.refine not in REFINE_MODES:
@@ -101,6 +104,18 @@ class ReconstructConfig:
         if "mode" in self.force_opt:
             raise ValueError("force_opt must not set 'mode' (use refine)")
         self.force_opt_config()       # unknown or bad overrides fail here, not mid-run
+        self.cloud_fit = dict(self.cloud_fit or {})
+        self.cloud_fit_config()
+
+    def cloud_fit_config(self):
+        """The CloudFitConfig of the refinement's cloud fit."""
+        from dataclasses import fields as fields_of
+
+        from recon.cloud_fit import CloudFitConfig
+        bad = sorted(set(self.cloud_fit) - {f.name for f in fields_of(CloudFitConfig)})
+        if bad:
+            raise ValueError(f"unknown cloud_fit setting(s): {', '.join(bad)}")
+        return CloudFitConfig(**self.cloud_fit)
 
     def force_opt_config(self, mode: str | None = None):
         """The ForceOptConfig of the refinement (``mode`` overrides ``refine``)."""

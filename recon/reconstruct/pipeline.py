@@ -142,22 +142,38 @@ def _assemble(model: Model, preds: list, pose_r: np.ndarray, trans_r: np.ndarray
     return out
 
 
+def fit_chunk(model: Model, preds: list, clouds: list | None, config: ReconstructConfig
+              ) -> tuple[np.ndarray, np.ndarray, float]:
+    """The refinement's first step: B network hands fitted to their frames' clouds
+    (recon.cloud_fit; the network's hands as they are when it is off or there are no clouds).
+    Returns pose (B, 48), trans (B, 3) m and the ms per frame it took."""
+    pose = np.stack([np.asarray(p.pose, np.float64) for p in preds])
+    trans = np.stack([np.asarray(p.trans, np.float64) for p in preds])
+    cfg = config.cloud_fit_config()
+    if clouds is None or not cfg.enabled or config.refine == "off":
+        return pose, trans, 0.0
+    from recon.cloud_fit import fit_to_cloud
+    objs = [(p.mesh_vertices, p.mesh_faces) for p in preds]
+    r = fit_to_cloud(model.hand, pose, trans, clouds, objs, cfg)
+    return r.pose, r.trans, r.ms_per_frame
+
+
 def refine_chunk(model: Model, preds: list, forces: list, mode: str, config: ReconstructConfig,
-                 layout=None) -> list[FrameResult]:
-    """Refine B tracked frames in one batch (frames whose predicted mesh is empty keep the
-    network's hand, with NaN energies). ``forces``: per frame (24, 48) or None."""
+                 layout=None, clouds: list | None = None) -> list[FrameResult]:
+    """Refine B tracked frames in one batch: the cloud fit (``clouds``: each frame's input
+    points, m), then the force-aware optimisation (frames whose predicted mesh is empty keep
+    the fitted hand, with NaN energies). ``forces``: per frame (24, 48) or None."""
     from recon.force_opt import ObjectBatch, refine
     from drivers.glove_layout import default_layout
 
     lay = layout or default_layout()
     B = len(preds)
-    pose = np.stack([np.asarray(p.pose, np.float64) for p in preds])
-    trans = np.stack([np.asarray(p.trans, np.float64) for p in preds])
+    pose, trans, fit_ms = fit_chunk(model, preds, clouds, config)
     ok = [b for b, p in enumerate(preds) if len(p.mesh_faces) and len(p.mesh_vertices)]
     diag = {k: np.full(B, np.nan) for k in ENERGIES}
     diag["pairs"] = np.zeros(B)
     diag["iterations"] = np.zeros(B)
-    refine_ms = np.zeros(B)
+    refine_ms = np.full(B, fit_ms)
     if ok:
         cfg = config.force_opt_config(mode)
         objs = ObjectBatch([preds[b].mesh_vertices for b in ok], [preds[b].mesh_faces for b in ok])
@@ -168,7 +184,7 @@ def refine_chunk(model: Model, preds: list, forces: list, mode: str, config: Rec
         pose[ok], trans[ok] = res.pose, res.trans
         for k in diag:
             diag[k][ok] = res.diagnostics[k]
-        refine_ms[ok] = res.ms_per_frame
+        refine_ms[ok] += res.ms_per_frame
     tf = [None if fo is None else lay.gather(np.asarray(fo, np.float64)[None])[0] for fo in forces]
     return _assemble(model, preds, pose, trans, diag, refine_ms, tf)
 
@@ -215,13 +231,13 @@ class Reconstructor:
         and ``fixed`` refinement)."""
         pred = self.model.tracker.step(points_world, forces)
         mode = self.config.refine if forces is not None or self.config.refine == "off" else "fixed"
-        pose = np.asarray(pred.pose, np.float64)[None]
-        trans = np.asarray(pred.trans, np.float64)[None]
-        diag, ms = None, np.zeros(1)
+        pose, trans, fit_ms = fit_chunk(self.model, [pred], [points_world], self.config)
+        diag, ms = None, np.array([fit_ms])
         if len(pred.mesh_faces):
-            res = self._refiner(mode).step(pred.pose, pred.trans, pred.mesh_vertices,
+            res = self._refiner(mode).step(pose[0], trans[0], pred.mesh_vertices,
                                            pred.mesh_faces, forces if mode == "tactile" else None)
-            pose, trans, diag, ms = res.pose, res.trans, res.diagnostics, np.array([res.ms_per_frame])
+            pose, trans, diag = res.pose, res.trans, res.diagnostics
+            ms = ms + res.ms_per_frame
         tf = None if forces is None else self.layout.gather(np.asarray(forces, np.float64)[None])[0]
         return _assemble(self.model, [pred], pose, trans, diag, ms, [tf])[0]
 
@@ -385,6 +401,8 @@ def _track(frames: SessionFrames, plan, w: ReconstructionWriter, model: Model,
         if hasattr(tracker, "set_warm_start"):
             tracker.set_warm_start(*w.stored_net_pose(start - 1))
     n = len(plan)
+    from recon.cloud_fit import subsample
+    fit_points = cfg.cloud_fit_config().max_points      # a chunk keeps only what the fit uses
     net_ms, ref_ms, wr_ms = [], [], []
     done = start
     cancelled = False
@@ -392,18 +410,20 @@ def _track(frames: SessionFrames, plan, w: ReconstructionWriter, model: Model,
         progress(done, n)
     i = start
     while i < n and not cancelled:
-        preds, forces, idx = [], [], []
+        preds, forces, idx, clouds = [], [], [], []
         while i < n and len(preds) < cfg.chunk:
             ci, gi = int(plan.camera_index[i]), int(plan.glove_index[i])
             fo = frames.forces(gi)
-            preds.append(tracker.step(_input(frames, ci, cfg), fo))
+            pts = _input(frames, ci, cfg)
+            preds.append(tracker.step(pts, fo))
+            clouds.append(subsample(pts, fit_points))
             forces.append(fo)
             idx.append(i)
             i += 1
             if cancel is not None and cancel():
                 cancelled = True
                 break
-        results = refine_chunk(model, preds, forces, mode, cfg, frames.layout)
+        results = refine_chunk(model, preds, forces, mode, cfg, frames.layout, clouds)
         recs = [r.record(int(plan.camera_index[k]), int(plan.glove_index[k]),
                          float(plan.skew_ms[k]), float(plan.timestamp_s[k]))
                 for r, k in zip(results, idx)]
