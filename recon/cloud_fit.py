@@ -86,19 +86,6 @@ def hand_points(points: np.ndarray, object_vertices, object_faces, margin_m: flo
     return points[sd > margin_m]
 
 
-class _Adam:
-    def __init__(self, x: np.ndarray, lr: float) -> None:
-        self.lr, self.m, self.v, self.t = lr, np.zeros_like(x), np.zeros_like(x), 0
-
-    def step(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
-        self.t += 1
-        self.m = 0.9 * self.m + 0.1 * g
-        self.v = 0.999 * self.v + 0.001 * g * g
-        mh = self.m / (1 - 0.9 ** self.t)
-        vh = self.v / (1 - 0.999 ** self.t)
-        return x - self.lr * mh / (np.sqrt(vh) + 1e-8)
-
-
 def _vertex_basis(hand, stride: int):
     """(Q, w) of every ``stride``-th skinned vertex of the hand for ``hand.numpy_points()``
     (cached on the hand)."""
@@ -146,6 +133,7 @@ def fit_to_cloud(hand, pose0, trans0, clouds, objects=None,
     arrays (n_b, 3) m; objects: B (vertices, faces) of the predicted object or None."""
     from scipy.spatial import cKDTree
 
+    from .force_opt_numpy import _Adam          # the numpy refinement's Adam (torch's update)
     from .hand.keypoint_kinematics import limit_loss_grad
     cfg = config or CloudFitConfig()
     t0 = time.perf_counter()
