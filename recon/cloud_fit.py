@@ -140,17 +140,17 @@ def fit_to_cloud(hand, pose0, trans0, clouds, objects=None,
     pose0 = np.array(pose0, np.float64).reshape(-1, 48)
     trans0 = np.array(trans0, np.float64).reshape(-1, 3)
     B = len(pose0)
+    pose, trans = pose0.copy(), trans0.copy()
+    counted = np.zeros(B, int)
+    energy = np.zeros(B)
+    if not cfg.enabled or cfg.iterations == 0 or B == 0:
+        return CloudFitResult(pose, trans, counted, energy, 0.0)
     pts = []
     for b in range(B):
         p = subsample(clouds[b], cfg.max_points)
         if objects is not None and objects[b] is not None:
             p = hand_points(p, objects[b][0], objects[b][1], cfg.object_margin_m)
         pts.append(p)
-    pose, trans = pose0.copy(), trans0.copy()
-    counted = np.zeros(B, int)
-    energy = np.zeros(B)
-    if not cfg.enabled or cfg.iterations == 0 or B == 0:
-        return CloudFitResult(pose, trans, counted, energy, 0.0)
     kin = hand.numpy_points()
     basis = _vertex_basis(hand, cfg.vertex_stride)
     frames, lo, hi = hand.numpy_limits()
