@@ -86,17 +86,6 @@ def hand_points(points: np.ndarray, object_vertices, object_faces, margin_m: flo
     return points[sd > margin_m]
 
 
-def _vertex_basis(hand, stride: int):
-    """(Q, w) of every ``stride``-th skinned vertex of the hand for ``hand.numpy_points()``
-    (cached on the hand)."""
-    cache = hand.__dict__.setdefault("_cloud_fit_basis", {})
-    if stride not in cache:
-        v0 = hand.v_template.numpy()[::stride]
-        W = hand.weights.numpy()[::stride]
-        cache[stride] = hand.numpy_points().basis(W[:, :, None] * v0[:, None, :], W)
-    return cache[stride]
-
-
 def energy_grad(v: np.ndarray, pts: np.ndarray, nn: np.ndarray, scale_m: float
                 ) -> tuple[float, np.ndarray]:
     """The data term of one frame and its gradient on the vertices: v (V, 3), pts (n, 3) with
@@ -152,7 +141,7 @@ def fit_to_cloud(hand, pose0, trans0, clouds, objects=None,
             p = hand_points(p, objects[b][0], objects[b][1], cfg.object_margin_m)
         pts.append(p)
     kin = hand.numpy_points()
-    basis = _vertex_basis(hand, cfg.vertex_stride)
+    basis = hand.numpy_vertex_basis(cfg.vertex_stride)
     frames, lo, hi = hand.numpy_limits()
     opt_p, opt_t = _Adam(pose, cfg.lr), _Adam(trans, cfg.lr)
     sel: list = [None] * B

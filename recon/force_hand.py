@@ -79,6 +79,7 @@ class HotHandForward:
         self._limit_cache: dict = {}
         self._const_cache: dict = {}
         self._np_points: BoneLinearPoints | None = None
+        self._vertex_bases: dict = {}
         from scipy.spatial import cKDTree
 
         self.vertex_taxel = torch.as_tensor(
@@ -194,6 +195,15 @@ class HotHandForward:
         P, w = ((self._kp_P.numpy(), self._kp_w.numpy()) if weights is None
                 else self._taxel_basis(weights))
         return self.numpy_points().basis(P, w)
+
+    def numpy_vertex_basis(self, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """``numpy_points().points``'s basis for every ``stride``-th skinned vertex (no pose
+        blend shapes: the skin is linear in the bone transforms); cached per stride."""
+        if stride not in self._vertex_bases:
+            v0 = self.v_template.numpy()[::stride]
+            W = self.weights.numpy()[::stride]
+            self._vertex_bases[stride] = self.numpy_points().basis(W[:, :, None] * v0[:, None, :], W)
+        return self._vertex_bases[stride]
 
     def numpy_limits(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``limit_loss``'s constants in numpy: frames (16, 3, 3), lo and hi (16, 3) radians

@@ -107,6 +107,10 @@ class ReconstructConfig:
         self.cloud_fit = dict(self.cloud_fit or {})
         self.cloud_fit_config()
 
+    def fits_cloud(self) -> bool:
+        """Whether the refinement starts with the cloud fit (on, and refining at all)."""
+        return self.refine != "off" and self.cloud_fit_config().enabled
+
     def cloud_fit_config(self):
         """The CloudFitConfig of the refinement's cloud fit."""
         from dataclasses import fields as fields_of

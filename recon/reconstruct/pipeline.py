@@ -149,12 +149,11 @@ def fit_chunk(model: Model, preds: list, clouds: list | None, config: Reconstruc
     Returns pose (B, 48), trans (B, 3) m and the ms per frame it took."""
     pose = np.stack([np.asarray(p.pose, np.float64) for p in preds])
     trans = np.stack([np.asarray(p.trans, np.float64) for p in preds])
-    cfg = config.cloud_fit_config()
-    if clouds is None or not cfg.enabled or config.refine == "off":
+    if clouds is None or not config.fits_cloud():
         return pose, trans, 0.0
     from recon.cloud_fit import fit_to_cloud
     objs = [(p.mesh_vertices, p.mesh_faces) for p in preds]
-    r = fit_to_cloud(model.hand, pose, trans, clouds, objs, cfg)
+    r = fit_to_cloud(model.hand, pose, trans, clouds, objs, config.cloud_fit_config())
     return r.pose, r.trans, r.ms_per_frame
 
 
@@ -402,7 +401,8 @@ def _track(frames: SessionFrames, plan, w: ReconstructionWriter, model: Model,
             tracker.set_warm_start(*w.stored_net_pose(start - 1))
     n = len(plan)
     from recon.cloud_fit import subsample
-    fit_points = cfg.cloud_fit_config().max_points      # a chunk keeps only what the fit uses
+    # a chunk keeps only the points the fit uses (none when it does not run)
+    fit_points = cfg.cloud_fit_config().max_points if cfg.fits_cloud() else 0
     net_ms, ref_ms, wr_ms = [], [], []
     done = start
     cancelled = False
@@ -416,14 +416,15 @@ def _track(frames: SessionFrames, plan, w: ReconstructionWriter, model: Model,
             fo = frames.forces(gi)
             pts = _input(frames, ci, cfg)
             preds.append(tracker.step(pts, fo))
-            clouds.append(subsample(pts, fit_points))
+            if fit_points:
+                clouds.append(subsample(pts, fit_points))
             forces.append(fo)
             idx.append(i)
             i += 1
             if cancel is not None and cancel():
                 cancelled = True
                 break
-        results = refine_chunk(model, preds, forces, mode, cfg, frames.layout, clouds)
+        results = refine_chunk(model, preds, forces, mode, cfg, frames.layout, clouds or None)
         recs = [r.record(int(plan.camera_index[k]), int(plan.glove_index[k]),
                          float(plan.skew_ms[k]), float(plan.timestamp_s[k]))
                 for r, k in zip(results, idx)]
