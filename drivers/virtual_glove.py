@@ -241,21 +241,25 @@ class VirtualGlove:
                     pass
 
     def stop(self) -> None:
-        """Stop streaming and close the pty; a later start() begins again at frame 0."""
+        """Stop streaming and close the pty; a later start() begins again at frame 0. An
+        unplugged glove is still powered: it keeps its count for ``replug``."""
         self._halt()
-        self._i = 0
+        if not self.unplugged:
+            self._i = 0
 
     # ---- field faults ------------------------------------------------------------------------
     def unplug(self) -> None:
         """The adapter disappears: the pty closes under the reader (it sees an I/O error). The
         glove keeps counting frames (``stats.frames_unplugged``) until ``replug``."""
+        # Unplugged before the pty closes: a reader that sees the I/O error and reconnects at
+        # once must find the adapter gone, not a fresh pty that open() would make.
+        self._unplugged_at = time.monotonic()
         self._unplugging = True
         try:
             self._halt()
         finally:
             self._unplugging = False
         self.path = None
-        self._unplugged_at = time.monotonic()
         self.stats.unplugs += 1
 
     @property
