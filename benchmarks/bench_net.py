@@ -66,10 +66,13 @@ def main(argv=None) -> int:
     else:
         torch.manual_seed(0)
         net = TrackingNet(NetConfig.preset(args.config)).eval()
-    tracker = Tracker(net)
+    # simulator data says +z is up (what `auto` reads it with); the search is timed apart
+    tracker = Tracker(net, orientation="fixed")
+    searcher = Tracker(net, orientation="search")
 
     # inference: one sequence after the other, the first frame of each as warm-up
     stages: dict[str, list] = {}
+    search_ms: list[float] = []
     n = 0
     for p in split_sequences(data, None):
         seq, view = load_gt_sequence(p), HotSequence(p)
@@ -78,6 +81,8 @@ def main(argv=None) -> int:
             pts = np.asarray(view[t].pointcloud()["points"], np.float64) * seq.scale + seq.centre
             pr = tracker.step(pts, seq.forces[t])
             if t == 0:
+                searcher.reset()
+                search_ms.append(searcher.step(pts, seq.forces[t]).timings["total"])
                 continue
             for k, v in pr.timings.items():
                 stages.setdefault(k, []).append(v)
@@ -118,6 +123,7 @@ def main(argv=None) -> int:
         "frames": n,
         "infer_ms_median": infer,
         "infer_ms_mean": infer_mean,
+        "first_frame_up_search_ms": float(np.median(search_ms)) if search_ms else None,
         "train_s_per_batch": (t_load + t_step) / nb,
         "train_load_s_per_batch": t_load / nb,
         "train_step_s_per_batch": t_step / nb,
@@ -134,6 +140,9 @@ def main(argv=None) -> int:
         print(f"inference ({n} frames, {args.threads} thread(s)), median ms per frame:")
         for k, v in infer.items():
             print(f"  {k:9s} {v:7.1f}   (mean {infer_mean[k]:.1f})")
+        if search_ms:
+            print(f"  a sequence's first frame with the up-axis search (6 axes): "
+                  f"{res['first_frame_up_search_ms']:.0f} ms (median of {len(search_ms)})")
         print(f"training: {res['train_s_per_batch']:.3f} s per batch of {bs} "
               f"(loader {res['train_load_s_per_batch']:.3f}, step {res['train_step_s_per_batch']:.3f}); "
               f"{res['train_s_per_1000_samples']:.0f} s per 1000 samples")

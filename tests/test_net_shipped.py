@@ -36,3 +36,33 @@ def test_the_shipped_checkpoint_loads_and_reaches_its_floor(fresh_sim):
     r = evaluate(fresh_sim, load(), None)
     assert r["frames"] == 4
     assert r["iou_pct"] >= IOU_FLOOR_PCT and r["mpjpe_mm"] <= MPJPE_CEILING_MM, r
+
+
+def test_the_search_finds_up_when_the_frame_is_turned(fresh_sim):
+    """The same sequence turned so that +x is up (as in real HOT data) and its extrinsics
+    withheld: read with +z up the net is lost; the search recovers the unturned accuracy."""
+    import numpy as np
+
+    from recon.net.evaluate import evaluate
+    from recon.net.orientation import random_turn
+    from recon.net.tracker import load
+    assert random_turn(np.random.default_rng(1))[0] == "+x"
+    tr = load()
+    fixed = evaluate(fresh_sim, tr, None, orientation="fixed", turn_seed=1)
+    search = evaluate(fresh_sim, tr, None, orientation="search", turn_seed=1)
+    assert search["up_axes"][0][0] == "+x" and search["up_axes"][0][1] != "+z"
+    assert search["iou_pct"] >= IOU_FLOOR_PCT and search["mpjpe_mm"] <= MPJPE_CEILING_MM, search
+    assert fixed["mpjpe_mm"] > search["mpjpe_mm"] + 15.0, (fixed, search)
+    # auto on the unturned simulator output: its extrinsics say +z is up, nothing is searched
+    auto = evaluate(fresh_sim, tr, None)
+    assert auto["up_axes"] == [("+z", "+z")]
+
+
+def test_the_real_hot_sample_is_read_with_its_own_up(hot_sample_seq):
+    """Real HOT data stores no extrinsics, so the net searches its up axis (docs/network.md:
+    +z as up gives IoU 2.5 %, MPJPE 91.9 mm on the sample; the search 57.0 % and 24.6 mm)."""
+    from recon.net.evaluate import evaluate
+    from recon.net.tracker import load
+    r = evaluate(hot_sample_seq, load(), None, max_frames=6)
+    assert r["up_axes"][0][0] is None and r["up_axes"][0][1] != "+z"
+    assert r["iou_pct"] >= 40.0 and r["mpjpe_mm"] <= 35.0, r

@@ -251,3 +251,58 @@ def test_the_cloud_fit_is_the_refinements_first_step(session, model):
     none = refine_chunk(model, [pred], [None], "fixed", R.fast_config(refine="off", **base),
                         clouds=cloud)[0]
     assert np.allclose(none.refined.pose, pred.pose, atol=1e-9)
+
+
+def test_the_up_axis_is_searched_only_where_the_frame_does_not_say(session, model, tactile,
+                                                                    tmp_path):
+    """A HOT import of simulator output keeps its extrinsics (+z up: nothing searched); a
+    session in the camera frame is searched; a resumed searched run chooses on the first frame
+    again and equals the uninterrupted one."""
+    from recon.net import orientation as O
+    from recon.net.orientation import UP_CANDIDATES
+    from recon.reconstruct.frames import SessionFrames
+    with Session(session) as s:
+        assert SessionFrames(s, R.fast_config()).plan.up_known
+    assert tactile.up_axis == "+z"
+    # frames 1 and 2 are frame 0 turned, so that the search on frame 1 would choose another
+    # axis than on frame 0: a resume must choose on frame 0 again
+    rng = np.random.default_rng(5)
+    a = np.vstack([rng.normal(0, 0.02, (300, 3)) * [1.0, 0.5, 2.0],
+                   rng.normal(0, 0.01, (200, 3)) + [0.05, 0.0, 0.03]]) + [0, 0, 0.5]
+    tr = model.tracker
+    tr.orientation = "search"
+    tr.reset()
+    first = tr.orient(a)
+    for b in (O.to_net(a, Q, a.mean(0)) for Q in UP_CANDIDATES.values()):
+        tr.reset()
+        if tr.orient(b) != first:
+            break
+    else:
+        pytest.fail("every turn of the cloud was read with the same up axis")
+    p = R.points_session(tmp_path / "cam.h5", frames=3, glove=True, clouds=[a, b, b])
+    with Session(p) as s:
+        assert not SessionFrames(s, R.fast_config()).plan.up_known
+    full = reconstruct_session(p, tmp_path / "full", R.fast_config(chunk=1), model=model)
+    assert full.status == "done" and full.up_axis == first
+    with open_reconstruction(full.out) as r:
+        assert r.summary["up_axis"] == full.up_axis
+    fixed = reconstruct_session(p, tmp_path / "fixed", R.fast_config(orientation="fixed"),
+                                model=model)
+    assert fixed.up_axis == "+z"
+    n = {"k": 0}
+
+    def cancel():
+        n["k"] += 1
+        return n["k"] >= 2
+    part = reconstruct_session(p, tmp_path / "part", R.fast_config(chunk=1), model=model,
+                               cancel=cancel)
+    assert part.status == "cancelled" and part.frames == 2
+    s2 = reconstruct_session(p, tmp_path / "part", R.fast_config(chunk=1), model=model,
+                             resume=True)
+    assert s2.status == "done" and s2.resumed_from == 2 and s2.up_axis == full.up_axis
+    with open_reconstruction(s2.out) as r, open_reconstruction(full.out) as t:
+        for i in range(3):
+            for refined in (False, True):
+                assert np.allclose(r.hand(i, refined).vertices, t.hand(i, refined).vertices,
+                                   atol=1e-5)
+            assert np.allclose(r.object_mesh(i)[0], t.object_mesh(i)[0], atol=1e-5)

@@ -7,6 +7,8 @@ import json
 import math
 import sys
 
+from recon.net.orientation import ORIENTATION_MODES
+
 DESCRIPTION = """\
 Track every sequence of a HOT-layout directory (simulator output or real HOT data, e.g.
 ../shared/hot_sample) with the tracking net and score it against the ground truth: object IoU
@@ -65,6 +67,13 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--max-sequences", type=integer(min=1), default=None)
     p.add_argument("--max-frames", type=integer(min=1), default=None,
                    help="frames per sequence (default all)")
+    p.add_argument("--orientation", choices=ORIENTATION_MODES, default="auto",
+                   help="which axis is up: fixed = +z; search = the net picks each sequence's "
+                        "up axis on its first frame; auto (default) = fixed for sequences that "
+                        "carry their extrinsics (simulator output), search for the others")
+    p.add_argument("--unknown-up", type=integer(min=0), default=None, metavar="SEED",
+                   help="turn each sequence so that a random axis is up (seeded) and withhold "
+                        "its extrinsics: the accuracy when the vertical is unknown")
     p.add_argument("--threads", type=integer(min=1), default=None, help="torch threads")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
@@ -138,13 +147,15 @@ def run(args) -> int:
             tr = Tracker(net, ablate=ablate)
             results[name] = evaluate(args.data, tr, split, max_sequences=args.max_sequences,
                                      max_frames=args.max_frames, progress=progress,
-                                     forces=with_forces)
+                                     forces=with_forces, orientation=args.orientation,
+                                     turn_seed=args.unknown_up)
         em = None
         if args.error_model:
             from recon.net.error_model import error_model
             bar.set_description("eval net: error model")
             em = error_model(net, args.data, split, max_sequences=args.max_sequences,
-                             max_frames=args.max_frames, progress=progress)
+                             max_frames=args.max_frames, progress=progress,
+                             orientation=args.orientation)
     except HotFormatError as e:
         raise CommandError(str(e)) from None
     finally:
@@ -155,6 +166,8 @@ def run(args) -> int:
     out = dict(results["full"])
     out["split"] = args.split
     out["model"] = model
+    out["orientation"] = args.orientation
+    out["unknown_up_seed"] = args.unknown_up
     if args.ablation:
         out["ablation"] = {"kind": "inference-time (one trained net, parts switched off)",
                            "variants": {k: {m: v[m] for m in ("iou_pct", "cd_mm", "mpjpe_mm",
@@ -175,6 +188,14 @@ def run(args) -> int:
     for c, r in rows:
         print(f"{c:12s} {_fmt(r['iou_pct']):>7s} {_fmt(r['cd_mm']):>7s} {_fmt(r['mpjpe_mm']):>7s} "
               f"{_fmt(r['pd_mm']):>7s} {_fmt(r['ciou_pct']):>7s} {r['frames']}")
+    ups = out["up_axes"]
+    searched = [(t, u) for t, u in ups if u != "+z" or t != "+z"]
+    if args.orientation != "fixed":
+        known = [(t, u) for t, u in ups if t is not None]
+        hits = sum(t == u for t, u in known)
+        print(f"up axis: {sum(u != '+z' for _, u in ups)} of {len(ups)} sequences read with "
+              f"another axis than +z up" + (f"; {hits} of {len(known)} as the data's own up"
+                                            if known and searched else ""))
     if args.ablation:
         print("\nablation (inference-time)      ours: IoU / CD / MPJPE / CIoU      paper (HOT): IoU / CD / MPJPE / CIoU")
         names = [n for n, _, _ in variants] + ["w/o contact constraint"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 
 from capture.args import integer, number
+from recon.net.orientation import ORIENTATION_MODES
 
 NAME = "reconstruct"
 HELP = "reconstruct hand and object from sessions (network + force-aware refinement) into S.recon.h5"
@@ -37,6 +38,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="force-aware refinement (default tactile; sessions without a glove run fixed)")
     p.add_argument("--no-cloud-fit", action="store_true",
                    help="skip the refinement's first step, the hand fitted to the depth cloud")
+    p.add_argument("--orientation", choices=ORIENTATION_MODES, default="auto",
+                   help="which axis the network reads as up: auto (default) = +z in a world "
+                        "frame from extrinsics, else searched on the first frame; fixed = +z; "
+                        "search = always searched")
     p.add_argument("--frames", type=_frames, metavar="A:B", help="only camera frames A..B-1")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--resume", action="store_true", help="continue partial results")
@@ -75,7 +80,8 @@ def run(args) -> int:
         chunk = {} if args.chunk is None else {"chunk": args.chunk}
         cfg = ReconstructConfig(refine=args.refine, frames=args.frames, model=args.model,
                                 max_skew_ms=args.max_skew_ms, threads=args.threads,
-                                cloud_fit={"enabled": False} if args.no_cloud_fit else {}, **chunk)
+                                cloud_fit={"enabled": False} if args.no_cloud_fit else {},
+                                orientation=args.orientation, **chunk)
     except ValueError as e:
         raise CommandError(first_line(e), 2) from None
     rows = []

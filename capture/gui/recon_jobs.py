@@ -164,6 +164,7 @@ def nearlive_main(session_path: str, config: dict, queue, stop_event, nice: int 
             queue.put(("stopped", {"frames": 0, "skipped": 0}))
             return
         src = SessionFrames(s, cfg)
+        rec.reset(up_known=src.plan.up_known)
         to_display = display_transform_for(s, src.frame)
         queue.put(("ready", {"pid": os.getpid(), "nice": os.nice(0), "frame": src.frame,
                              "hand_faces": np.asarray(rec_hand_faces(rec), np.int32)}))

@@ -35,9 +35,10 @@ def _world_params(seq, conv: str, t: int):
 
 
 def error_model(net, root, split: str | None = "val", hand=None, max_sequences: int | None = None,
-                max_frames: int | None = None, progress=None) -> dict:
+                max_frames: int | None = None, progress=None, orientation: str = "auto") -> dict:
     """The error-model dict (module docstring; format "vitam-prior", version 1) of ``net`` on
-    the sequences of ``split`` (None: all) under ``root`` (one root or a list)."""
+    the sequences of ``split`` (None: all) under ``root`` (one root or a list), the tracker
+    reading each sequence's up axis as ``recon.net.evaluate`` does (``orientation``)."""
     import torch
 
     from drivers.hot import HotSequence
@@ -50,6 +51,7 @@ def error_model(net, root, split: str | None = "val", hand=None, max_sequences: 
     gt_hand = hand or default_hand()
     model = gt_hand.model
     tracker = Tracker(net, hand=model, with_mesh=False)
+    from .orientation import hot_up_known, resolve
     frames = model.joint_limits.frames.to(torch.float64)
     paths = [p for r in as_roots(root) for p in split_sequences(r, split)[:max_sequences]]
     if not paths:
@@ -58,6 +60,7 @@ def error_model(net, root, split: str | None = "val", hand=None, max_sequences: 
     for p in paths:
         seq, view = load_gt_sequence(p, max_frames), HotSequence(p)
         conv = detect_convention(seq, gt_hand)
+        tracker.orientation = resolve(orientation, hot_up_known(view))
         tracker.reset()
         for t in range(seq.frames):
             pts = np.asarray(view[t].pointcloud()["points"], np.float64) * seq.scale + seq.centre

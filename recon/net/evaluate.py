@@ -28,16 +28,22 @@ def category(name: str) -> str:
 
 def evaluate(data, tracker, split: str | None = "test", max_sequences: int | None = None,
              max_frames: int | None = None, iou_samples: int = 100_000, progress=None,
-             forces: bool = True) -> dict:
+             forces: bool = True, orientation: str = "auto", turn_seed: int | None = None) -> dict:
     """{"iou_pct", "cd_mm", "mpjpe_mm", "pd_mm", "ciou_pct", "ms_per_frame", "frames",
-    "empty_meshes", "per_category": {cat: {...}}} over the split's sequences (None: all) of
-    ``data`` (one root or a list). ``forces=False``: the glove is withheld (no tactile input;
-    the tracker's contact comes from its classifier)."""
+    "empty_meshes", "up_axes", "per_category": {cat: {...}}} over the split's sequences (None:
+    all) of ``data`` (one root or a list). ``forces=False``: the glove is withheld (no tactile
+    input; the tracker's contact comes from its classifier). ``orientation``: the run's mode
+    (``recon.net.orientation.ORIENTATION_MODES``; ``auto``: a sequence that carries its
+    extrinsics, as the simulator's do, is in a world frame with +z up). ``turn_seed``: each
+    sequence is first turned so that a random axis is up (seeded; the ground truth with it) and
+    its extrinsics are withheld: the accuracy when the input's vertical is unknown.
+    ``up_axes``: per sequence, (true up axis of the input, the one the tracker read as up)."""
     from drivers.hot import HotSequence
     from recon import metrics as M
     from recon.eval_refine import detect_convention, load_gt_sequence
     from recon.force_hand import HotHandForward
 
+    from . import orientation as O
     from .data import as_roots, split_sequences
     paths = [p for r in as_roots(data) for p in split_sequences(r, split)][:max_sequences]
     if not paths:
@@ -48,21 +54,34 @@ def evaluate(data, tracker, split: str | None = "test", max_sequences: int | Non
         gt_hand = _HANDS[tracker.hand] = HotHandForward(tracker.hand)
     rows: dict[str, dict[str, list]] = {}
     total_ms, frames, empty = 0.0, 0, 0
+    rng = None if turn_seed is None else np.random.default_rng(turn_seed)
+    up_axes = []
     for p in paths:
         seq = load_gt_sequence(p, max_frames)
         view = HotSequence(p)
         h = gt_hand.with_convention(detect_convention(seq, gt_hand))
         gj, gv = h.posed(seq.pose, seq.trans)
+        true_up = "+z"
+        turn = lambda x: x            # noqa: E731
+        if rng is not None:
+            true_up, Q = O.random_turn(rng)
+            turn = lambda x, Q=Q, c=seq.centre: (x - c) @ Q.T + c   # noqa: E731
+            gj, gv = turn(gj), turn(gv)
+        up_known = rng is None and O.hot_up_known(view)
+        tracker.orientation = O.resolve(orientation, up_known)
         tracker.reset()
         pj, pv, ious, cds = [], [], [], []
         meshes = []
         for t in range(seq.frames):
-            pts = np.asarray(view[t].pointcloud()["points"], np.float64) * seq.scale + seq.centre
+            pts = turn(np.asarray(view[t].pointcloud()["points"], np.float64) * seq.scale
+                       + seq.centre)
             t0 = time.perf_counter()
             pr = tracker.step(pts, seq.forces[t] if forces else None)
             total_ms += 1e3 * (time.perf_counter() - t0)
             frames += 1
-            gtm = M.MeshQuery(seq.obj_vertices[t], seq.faces)
+            if t == 0:
+                up_axes.append((true_up if up_known or rng is not None else None, tracker.up_axis))
+            gtm = M.MeshQuery(turn(seq.obj_vertices[t]), seq.faces)
             meshes.append(gtm)
             pj.append(pr.keypoints if pr.vertices is None else _ik_joints(tracker, pr))
             pv.append(pr.vertices)
@@ -90,7 +109,7 @@ def evaluate(data, tracker, split: str | None = "test", max_sequences: int | Non
     allr = {k: sum((r[k] for r in rows.values()), []) for k in ("iou", "cd", "mpjpe", "pd", "ciou")}
     out = summary(allr)
     out.update(ms_per_frame=total_ms / max(frames, 1), frames=frames, empty_meshes=empty,
-               per_category={c: summary(r) for c, r in sorted(rows.items())})
+               up_axes=up_axes, per_category={c: summary(r) for c, r in sorted(rows.items())})
     return out
 
 

@@ -33,7 +33,8 @@ class FramePrediction:
     taxels with a glove, the classifier at the taxels without); flow (N, 3) m at the previous
     frame's points (the first frame after ``reset`` is matched against itself); timings ms per
     stage (sample, backbone, net = flow + I' + fusion + decoders, mesh, hand = IK + skin +
-    contact; total)."""
+    contact; orient = the other up axes tried on a sequence's first frame; total); up_axis:
+    the input axis the net read as up (``recon.net.orientation``)."""
 
     sdf_grid: np.ndarray
     bounds: tuple
@@ -46,6 +47,7 @@ class FramePrediction:
     contact: np.ndarray
     flow: np.ndarray
     timings: dict = field(default_factory=dict)
+    up_axis: str = "+z"
 
 
 def sample_points(points, n: int, pool: int | None = 3, rng=None) -> np.ndarray:
@@ -94,10 +96,15 @@ class Tracker:
 
     def __init__(self, net, hand=None, mesh_resolution: int | None = None,
                  ik_iterations: int | None = None, with_mesh: bool = True,
-                 warm_start: bool = True, ablate: tuple = ()):
+                 warm_start: bool = True, ablate: tuple = (), orientation: str = "search"):
         """``warm_start``: the IK starts from the previous frame's pose (the analytic start on
         the first frame after ``reset``). ``ablate``: parts switched off at inference (see
-        ``TrackingNet.forward``; 'contact' = the classifier's contact instead of the glove's)."""
+        ``TrackingNet.forward``; 'contact' = the classifier's contact instead of the glove's).
+        ``orientation``: ``search`` picks the input frame's up axis on each sequence's first
+        frame (``recon.net.orientation``); ``fixed`` takes +z as up."""
+        from .orientation import ORIENTATIONS
+        if orientation not in ORIENTATIONS:
+            raise ValueError(f"orientation must be one of {ORIENTATIONS}, got {orientation!r}")
         from recon.hand import load as load_hand
         self.net = net.eval()
         self.cfg = net.cfg
@@ -107,13 +114,36 @@ class Tracker:
         self.with_mesh = with_mesh
         self.warm_start = warm_start
         self.ablate = tuple(ablate)
+        self.orientation = orientation
         self._prev = None
         self._pose = None
+        self._frame = None          # (up axis name, R, pivot) of this sequence, once chosen
 
     def reset(self) -> None:
-        """Forget the previous frame (the next step has zero flow, the IK starts afresh)."""
+        """Forget the previous frame (the next step has zero flow, the IK starts afresh) and,
+        with ``orientation='search'``, the sequence's up axis."""
         self._prev = None
         self._pose = None
+        self._frame = None
+
+    @property
+    def up_axis(self) -> str | None:
+        """The input axis this sequence is read with as up ('+z' ... '-y'); None before the
+        first step after ``reset``."""
+        return None if self._frame is None else self._frame[0]
+
+    def orient(self, points, forces=None) -> str:
+        """Choose this sequence's up axis on ``points`` (as ``step`` does on the first frame
+        after ``reset``; a resumed run calls it on the sequence's first frame so that it reads
+        the rest as the uninterrupted run did). Returns the axis; the previous-frame features
+        are left as they were."""
+        prev, pose = self._prev, self._pose
+        self._frame = None
+        self._prev = None
+        self._pose = None
+        self.step(points, forces)
+        self._prev, self._pose = prev, pose
+        return self.up_axis
 
     def set_warm_start(self, pose, trans) -> None:
         """Start the next step's IK from this hand: pose (48,) axis-angle, trans (3,) m (e.g. a
@@ -123,52 +153,104 @@ class Tracker:
 
     @torch.no_grad()
     def step(self, points, forces=None) -> FramePrediction:
-        """One frame: ``points`` (n, 3) m, ``forces`` (24, 48) / (456,) calibrated or None."""
+        """One frame: ``points`` (n, 3) m, ``forces`` (24, 48) / (456,) calibrated or None.
+        Every output is in the frame ``points`` come in."""
+        from . import orientation as O
         t = {}
-        t0 = last = time.perf_counter()
+        t0 = time.perf_counter()
+        xs = sample_points(points, self.cfg.n_points, self.cfg.sample_pool)
+        t["sample"] = time.perf_counter() - t0
+        f = None if forces is None else torch.as_tensor(np.asarray(forces, np.float32))[None]
+        if self._frame is None:
+            pivot = xs.astype(np.float64).mean(0)
+            names = list(O.UP_CANDIDATES) if self.orientation == "search" else ["+z"]
+            best = None
+            ref = O.score_subset(xs) if len(names) > 1 else None
+            for name in names:
+                R = O.UP_CANDIDATES[name]
+                out = self._infer(xs, f, (name, R, pivot), dict(t), first=True,
+                                  surfaces=ref is not None)
+                if ref is None:
+                    best = out
+                    break
+                sc = O.fit_score(ref, out[0].vertices, out[0].mesh_vertices, out[2])
+                if best is None or sc < best[3]:
+                    best = (*out, sc)
+            pred, cur, _ = best[:3]
+            self._frame = (pred.up_axis, O.UP_CANDIDATES[pred.up_axis], pivot)
+            if len(names) > 1:
+                pred.timings["orient"] = 1e3 * (time.perf_counter() - t0) - pred.timings["total"]
+                pred.timings["total"] = 1e3 * (time.perf_counter() - t0)
+        else:
+            pred, cur, _ = self._infer(xs, f, self._frame, t, first=False)
+        self._prev = cur
+        self._pose = (torch.as_tensor(pred.pose)[None].to(torch.float64),
+                      torch.as_tensor(pred.trans)[None].to(torch.float64))
+        return pred
 
-        def lap(name):
+    def _infer(self, xs, f, frame, t, first: bool, surfaces: bool = False):
+        """The net on the sampled cloud ``xs`` (input frame) read in ``frame`` = (up axis, R,
+        pivot): (FramePrediction in the input frame, this frame's features, IK residual m).
+        ``surfaces``: the mesh and the hand's vertices even without ``with_mesh`` (the up-axis
+        search scores them)."""
+        from . import orientation as O
+        name, R, pivot = frame
+        rotated = name != "+z"
+        last = time.perf_counter()
+        t_start = last - t.get("sample", 0.0)
+
+        def lap(k):
             nonlocal last
             now = time.perf_counter()
-            t[name] = now - last
+            t[k] = now - last
             last = now
-        xs = sample_points(points, self.cfg.n_points, self.cfg.sample_pool)
+        xn = O.to_net(xs.astype(np.float64), R, pivot).astype(np.float32) if rotated else xs
         # numpy / cKDTree indices: at batch 1 far cheaper than torch's per-iteration FPS loop
-        idx = stack_indices([precompute_indices(xs, self.cfg.sa_npoints, self.cfg.sa_k)])
-        lap("sample")
-        cur = self.net.encode(torch.from_numpy(xs)[None], idx)
+        idx = stack_indices([precompute_indices(xn, self.cfg.sa_npoints, self.cfg.sa_k)])
+        t["sample"] = t.get("sample", 0.0) + time.perf_counter() - last
+        last = time.perf_counter()
+        cur = self.net.encode(torch.from_numpy(xn)[None], idx)
         lap("backbone")
-        prev = self._prev if self._prev is not None else cur
-        f = None if forces is None else torch.as_tensor(np.asarray(forces, np.float32))[None]
+        prev = cur if first or self._prev is None else self._prev
         out = self.net(prev, cur, f, ablate=self.ablate) if self.ablate else self.net(prev, cur, f)
-        self._prev = cur
         lap("net")
         grid, (lo, hi) = self.net.object.sdf_grid_banded(out.planes, self.mesh_resolution)
         c = out.centre[0].numpy().astype(np.float64)
         bounds = (lo + c, hi + c)
         g = grid[0].numpy()
-        verts, faces = extract_mesh(g, bounds) if self.with_mesh else (np.zeros((0, 3)), np.zeros((0, 3), np.int64))
+        with_mesh = self.with_mesh or surfaces
+        verts, faces = extract_mesh(g, bounds) if with_mesh else (np.zeros((0, 3)), np.zeros((0, 3), np.int64))
+        if rotated:
+            verts = O.from_net(verts, R, pivot)
+            g, bounds = O.grid_from_net(g, bounds, R, pivot)
         lap("mesh")
         kp = out.votes.keypoints
+        if rotated:
+            kp = torch.from_numpy(O.from_net(kp[0].numpy().astype(np.float64), R, pivot)
+                                  .astype(kp.numpy().dtype))[None]
         init = self._pose if self.warm_start else None
-        res, hv = HandDecoder.pose(self.hand, kp, self.ik_iterations, with_mesh=self.with_mesh,
+        res, hv = HandDecoder.pose(self.hand, kp, self.ik_iterations, with_mesh=with_mesh,
                                    init=init)
-        self._pose = (res.pose, res.trans)
-        if forces is not None and "contact" not in self.ablate:
+        if f is not None and "contact" not in self.ablate:
             from .contact import active_taxels
             contact = active_taxels(f, self.cfg.contact_threshold)[0].numpy()
         else:
             # the taxels on the predicted hand (a skinning pass) only for the classifier
             tax = self.hand.forward(res.pose.to(self.hand.dtype), res.trans.to(self.hand.dtype),
                                     with_mesh=False).taxels
+            if rotated:
+                tax = torch.from_numpy(O.to_net(tax[0].numpy().astype(np.float64), R, pivot))[None]
             contact = (self.net.contact(tax.to(out.fused) - out.centre[:, None], out.fused,
                                         cur.points - out.centre[:, None])[0] > 0).numpy()
         lap("hand")
-        t["total"] = time.perf_counter() - t0
-        return FramePrediction(g, bounds, verts, faces, kp[0].numpy(), res.pose[0].numpy(),
+        t["total"] = time.perf_counter() - t_start
+        flow = out.flow.flow[0].numpy()
+        if rotated:
+            flow = (flow.astype(np.float64) @ R).astype(flow.dtype)
+        pred = FramePrediction(g, bounds, verts, faces, kp[0].numpy(), res.pose[0].numpy(),
                                res.trans[0].numpy(), None if hv is None else hv[0].numpy(),
-                               contact, out.flow.flow[0].numpy(),
-                               {k: 1e3 * v for k, v in t.items()})
+                               contact, flow, {k: 1e3 * v for k, v in t.items()}, name)
+        return pred, cur, float(res.error[0])
 
     def predict_sequence(self, frames) -> list[FramePrediction]:
         """Offline: reset, then ``step`` over (points, forces) pairs (not batched yet)."""

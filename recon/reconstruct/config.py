@@ -47,6 +47,11 @@ class ReconstructConfig:
     """SDF grid resolution the object mesh is extracted at (None: the net's grid)."""
     ik_iterations: int | None = None
     """L-BFGS iterations of the network's hand IK (None: the net's setting)."""
+    orientation: str = "auto"
+    """Which axis the network reads as up (``recon.net.orientation.ORIENTATION_MODES``):
+    ``auto`` takes +z in a world frame from the session's extrinsics and searches the six axes
+    on the first frame otherwise (camera frame, HOT's world frame); ``fixed``: +z always;
+    ``search``: always search."""
     workspace_world: tuple = ((-0.6, -0.6, 0.005), (0.6, 0.6, 0.8))
     """Crop box in the world frame (sessions with extrinsics; z up, table at z = 0: the lower
     z bound drops the table plane)."""
@@ -86,6 +91,10 @@ class ReconstructConfig:
             raise ValueError("mesh_resolution must be >= 8")
         if self.ik_iterations is not None and int(self.ik_iterations) < 0:
             raise ValueError("ik_iterations must be >= 0")
+        from recon.net.orientation import ORIENTATION_MODES
+        if self.orientation not in ORIENTATION_MODES:
+            raise ValueError(f"orientation must be one of {', '.join(ORIENTATION_MODES)}, "
+                             f"got {self.orientation!r}")
         self.workspace_world = _box(self.workspace_world, "workspace_world")
         self.workspace_camera = _box(self.workspace_camera, "workspace_camera")
         if self.hot_normalisation is not None:

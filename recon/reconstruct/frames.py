@@ -36,6 +36,10 @@ class FramePlan:
     """'world' or 'camera': the frame of every length."""
     has_glove: bool
     warnings: list[str] = field(default_factory=list)
+    up_known: bool = False
+    """+z of ``frame`` is known to be up (a world frame from the session's extrinsics: the table
+    frame; a HOT import of simulator output, which keeps the simulator's extrinsics); not in
+    the camera frame or real HOT data's world frame (``recon.net.orientation``)."""
 
     def __len__(self) -> int:
         return len(self.camera_index)
@@ -62,11 +66,17 @@ class SessionFrames:
             raise SessionFormatError(f"{session.path}: no camera frames to reconstruct")
         self._norm = None
         warnings: list[str] = []
+        up_known = False
         if cam.points_frame == "hot_normalised":
             self._norm = self._hot_norm()
             frame = "world"
+            # a HOT import of simulator output keeps the simulator's extrinsics: its world
+            # has +z up; real HOT data stores none (docs/hot-format.md)
+            hot = session.f.get("hot")
+            up_known = hot is not None and "camera_T_cw" in hot.get("pointcloud", {})
         elif session.extrinsics is not None:
             frame = "world"
+            up_known = True
         else:
             frame = "camera"
             warnings.append("no camera extrinsics stored: reconstructing in the camera frame "
@@ -94,7 +104,7 @@ class SessionFrames:
             skew_ms = np.full(len(sel), np.nan)
         self.plan = FramePlan(ci.astype(np.int64), gi.astype(np.int64), skew_ms.astype(np.float64),
                               (t[ci] - t[0]) / 1e9 if len(ci) else np.zeros(0), frame, has_glove,
-                              warnings)
+                              warnings, up_known)
 
     def _hot_norm(self) -> tuple[np.ndarray, float]:
         f = self.s.f

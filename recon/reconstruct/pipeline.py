@@ -212,8 +212,12 @@ class Reconstructor:
         self._stream = StreamingRefiner
         self.reset()
 
-    def reset(self) -> None:
-        """Start a new sequence (no flow from the previous frame, no carried correction)."""
+    def reset(self, up_known: bool = True) -> None:
+        """Start a new sequence (no flow from the previous frame, no carried correction).
+        ``up_known``: the frames' +z is up (a world frame from extrinsics; ``FramePlan
+        .up_known``), which decides what ``ReconstructConfig.orientation='auto'`` does."""
+        from recon.net.orientation import resolve
+        self.model.tracker.orientation = resolve(self.config.orientation, up_known)
         self.model.tracker.reset()
         for r in self._refiners.values():
             r.reset()
@@ -258,6 +262,9 @@ class ReconstructSummary:
     total: int = 0
     resumed_from: int = 0
     warnings: list = field(default_factory=list)
+    up_axis: str = ""
+    """The axis of the result's frame the network read as up ('+z' ... '-y'; ReconstructConfig
+    .orientation)."""
 
     @property
     def ok(self) -> bool:
@@ -389,8 +396,14 @@ def _run(s, out_path: Path, cfg: ReconstructConfig, resume: bool, force: bool, p
 def _track(frames: SessionFrames, plan, w: ReconstructionWriter, model: Model,
            cfg: ReconstructConfig, mode: str, progress, cancel, summ, t_start) -> ReconstructSummary:
     tracker = model.tracker
+    from recon.net.orientation import resolve
+    tracker.orientation = resolve(cfg.orientation, plan.up_known)
     tracker.reset()
     start = w.frames
+    if start and tracker.orientation == "search":
+        # the up axis is chosen on the first frame, as the interrupted run chose it
+        c0 = int(plan.camera_index[0])
+        tracker.orient(_input(frames, c0, cfg), frames.forces(int(plan.glove_index[0])))
     if start:
         # the tracker carries the previous frame's features: rebuild them from that frame
         c0 = int(plan.camera_index[start - 1])
@@ -436,13 +449,15 @@ def _track(frames: SessionFrames, plan, w: ReconstructionWriter, model: Model,
             if progress:
                 progress(done, n)
     summ.frames = w.frames
+    summ.up_axis = tracker.up_axis or ""
     m = lambda v: float(np.mean(v)) if v else float("nan")   # noqa: E731
     summ.net_ms, summ.refine_ms, summ.write_ms = m(net_ms), m(ref_ms), m(wr_ms)
     summ.seconds = time.perf_counter() - t_start
     complete = w.frames >= n
     w.finish({"frames": w.frames, "planned_frames": n, "refine_mode": mode,
               "net_ms": summ.net_ms, "refine_ms": summ.refine_ms, "write_ms": summ.write_ms,
-              "warnings": summ.warnings, "resumed_from": summ.resumed_from}, complete=complete)
+              "warnings": summ.warnings, "resumed_from": summ.resumed_from,
+              "up_axis": summ.up_axis}, complete=complete)
     summ.status = "done" if complete else "cancelled"
     if not complete:
         summ.reason = f"cancelled after {w.frames} of {n} frames (--resume continues)"
