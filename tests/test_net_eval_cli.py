@@ -36,3 +36,18 @@ def test_eval_net_json_ablation_and_error_model(tiny_box_sim, tmp_path):
     assert em is not None and em["frames"] == 1 and out["error_model"] == em
     for bad in (("--data", tmp_path / "none"), ("--data", tiny_box_sim, "--model", tmp_path / "x")):
         assert_one_line_error(run_capture("eval", "net", *bad, "--quiet", timeout=120))
+
+
+def test_eval_net_reports_the_up_axis_and_turns_the_data_on_request(tiny_box_sim, tmp_path):
+    torch.manual_seed(0)
+    ckpt = save_checkpoint(tmp_path / "m.safetensors", TrackingNet(NetConfig.tiny()), {"epoch": 1})
+    common = ("eval", "net", "--data", tiny_box_sim, "--split", "all", "--model", ckpt,
+              "--max-frames", "1", "--quiet")
+    auto = json.loads(run_capture(*common, "--json", timeout=300).stdout)
+    # simulator output carries its extrinsics: auto reads it with +z up
+    assert auto["orientation"] == "auto" and auto["unknown_up_seed"] is None
+    assert auto["up_axes"] == [["+z", "+z"], ["+z", "+z"]]
+    turned = json.loads(run_capture(*common, "--json", "--unknown-up", "1", timeout=300).stdout)
+    assert [t for t, _ in turned["up_axes"]] == ["+x", "-x"]   # the seed's turns, in order
+    assert turned["unknown_up_seed"] == 1 and all(u is not None for _, u in turned["up_axes"])
+    assert_one_line_error(run_capture(*common, "--orientation", "down", timeout=120))

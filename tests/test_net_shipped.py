@@ -9,8 +9,8 @@ import pytest
 from recon.net.tracker import SHIPPED
 
 # measured on this sequence with the shipped checkpoint (docs/network.md), with a margin
-IOU_FLOOR_PCT = 60.0         # measured 75.4 % (the previous checkpoint, 18b: 69.9 %)
-MPJPE_CEILING_MM = 30.0      # measured 16.9 mm (18b: 39.8; an untrained cpu net votes ~170 mm off)
+IOU_FLOOR_PCT = 60.0         # measured 76.9 % (the previous checkpoints: 35d 75.4 %, 18b 69.9 %)
+MPJPE_CEILING_MM = 30.0      # measured 16.4 mm (35d 16.9, 18b 39.8; an untrained cpu net votes ~170 mm off)
 
 pytestmark = pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped checkpoint")
 
@@ -40,7 +40,8 @@ def test_the_shipped_checkpoint_loads_and_reaches_its_floor(fresh_sim):
 
 def test_the_search_finds_up_when_the_frame_is_turned(fresh_sim):
     """The same sequence turned so that +x is up (as in real HOT data) and its extrinsics
-    withheld: read with +z up the net is lost; the search recovers the unturned accuracy."""
+    withheld: read with +z up the net is lost (63.6 mm); the search recovers the unturned
+    accuracy (16.5 mm; measured with the shipped 39f)."""
     import numpy as np
 
     from recon.net.evaluate import evaluate
@@ -60,7 +61,8 @@ def test_the_search_finds_up_when_the_frame_is_turned(fresh_sim):
 
 def test_the_real_hot_sample_is_read_with_its_own_up(hot_sample_seq):
     """Real HOT data stores no extrinsics, so the net searches its up axis (docs/network.md:
-    +z as up gives IoU 2.5 %, MPJPE 91.9 mm on the sample; the search 57.0 % and 24.6 mm)."""
+    with 35d, +z as up gave IoU 2.5 %, MPJPE 91.9 mm on the sample; the search, on these 6
+    frames with the shipped 39f: 56.8 % and 30.8 mm)."""
     from recon.net.evaluate import evaluate
     from recon.net.tracker import load
     r = evaluate(hot_sample_seq, load(), None, max_frames=6)

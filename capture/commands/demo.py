@@ -71,8 +71,10 @@ def _reconstruct(out, args, norm) -> int:
     from drivers.errors import first_line
     from recon.reconstruct import ReconstructConfig, load_model, reconstruct_session
 
+    # the replayed clouds are the simulator's own world frame (+z up), which a live recording
+    # of a replay does not say: nothing to search
     cfg = ReconstructConfig(model=args.model, frames=(0, args.reconstruct_frames),
-                            hot_normalisation=norm)
+                            hot_normalisation=norm, orientation="fixed")
     print()
     try:
         model = load_model(cfg.model, cfg)

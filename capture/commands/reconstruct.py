@@ -159,14 +159,15 @@ def run(args) -> int:
 
 
 def print_table(rows) -> None:
-    """session | frames | net ms | refine ms | status (reason below a failed one)."""
+    """session | frames | net ms | refine ms | up (the axis read as up) | status (reason below
+    a failed one)."""
     from pathlib import Path
 
     def ms(v):
         return "-" if v != v else f"{v:.1f}"
-    head = ("session", "frames", "net ms", "refine ms", "status")
+    head = ("session", "frames", "net ms", "refine ms", "up", "status")
     body = [(Path(r.session).name, f"{r.frames}/{r.total}" if r.total else str(r.frames),
-             ms(r.net_ms), ms(r.refine_ms), r.status) for r in rows]
+             ms(r.net_ms), ms(r.refine_ms), r.up_axis or "-", r.status) for r in rows]
     w = [max(len(x) for x in col) for col in zip(head, *body)] if body else [len(h) for h in head]
     print("  ".join(h.ljust(n) for h, n in zip(head, w)))
     for r, line in zip(rows, body):
