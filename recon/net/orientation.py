@@ -3,9 +3,9 @@
 The net is trained on the simulator's world frame (+z up, the camera 5 - 60 deg above the
 horizon) with rotations about the vertical only, so it reads a cloud whose vertical is another
 axis as a scene it never saw: on the real HOT sample (whose world frame has +x up, the camera
-below the simulator's horizon) the votes are off by 72 mm and the object IoU is 2 %; turned so
-that +x is up, 27 mm and 58 %. Sessions in the camera frame (no extrinsics: +y down) are the
-same case. Nothing in a HOT file or a camera frame says where up is, so the tracker tries
+below the simulator's horizon) the votes of checkpoint 35d are off by 72 mm and the object IoU
+is 2 %; turned so that +x is up, 27 mm and 58 %. Sessions in the camera frame (no extrinsics:
++y down) are the same case. Nothing in a HOT file or a camera frame says where up is, so the tracker tries
 each of the six axis directions as up on the first frame of a sequence and keeps the one
 whose prediction best explains that frame (``fit_score``), for the whole sequence (the flow
 matches frames in one frame).
@@ -42,6 +42,7 @@ def resolve(mode: str, up_known: bool) -> str:
     if mode == "auto":
         return "fixed" if up_known else "search"
     return mode
+
 
 UP_CANDIDATES: dict[str, np.ndarray] = {
     "+z": np.eye(3),
