@@ -189,13 +189,12 @@ def run(args) -> int:
         print(f"{c:12s} {_fmt(r['iou_pct']):>7s} {_fmt(r['cd_mm']):>7s} {_fmt(r['mpjpe_mm']):>7s} "
               f"{_fmt(r['pd_mm']):>7s} {_fmt(r['ciou_pct']):>7s} {r['frames']}")
     ups = out["up_axes"]
-    searched = [(t, u) for t, u in ups if u != "+z" or t != "+z"]
     if args.orientation != "fixed":
-        known = [(t, u) for t, u in ups if t is not None]
-        hits = sum(t == u for t, u in known)
-        print(f"up axis: {sum(u != '+z' for _, u in ups)} of {len(ups)} sequences read with "
-              f"another axis than +z up" + (f"; {hits} of {len(known)} as the data's own up"
-                                            if known and searched else ""))
+        line = (f"up axis: {sum(u != '+z' for _, u in ups)} of {len(ups)} sequences read with "
+                f"another axis than +z up")
+        if args.unknown_up is not None:       # every sequence's own up is then known
+            line += f"; {sum(t == u for t, u in ups)} of {len(ups)} as the data's own up"
+        print(line)
     if args.ablation:
         print("\nablation (inference-time)      ours: IoU / CD / MPJPE / CIoU      paper (HOT): IoU / CD / MPJPE / CIoU")
         names = [n for n, _, _ in variants] + ["w/o contact constraint"]

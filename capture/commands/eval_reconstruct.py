@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from capture.args import integer
-from recon.net.orientation import ORIENTATION_MODES
+from capture.commands.reconstruct import add_pipeline_arguments, pipeline_settings
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -23,12 +23,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--max-frames", type=integer(min=1), metavar="N", help="frames per sequence")
     p.add_argument("--chunk", type=integer(min=1),
                    help="frames refined per batch (default: ReconstructConfig's)")
-    p.add_argument("--no-cloud-fit", action="store_true",
-                   help="refine without the cloud fit (the force-aware optimisation alone)")
-    p.add_argument("--orientation", choices=ORIENTATION_MODES, default="auto",
-                   help="which axis the network reads as up: auto (default) = +z in a world "
-                        "frame from extrinsics, else searched on the first frame; fixed = +z; "
-                        "search = always searched")
+    add_pipeline_arguments(p)
     p.add_argument("--iou-samples", type=integer(min=100_000), default=100_000)
     p.add_argument("--json", action="store_true",
                    help='one JSON object: {"net", "tactile", "fixed", "ms_per_frame", "frames", ...}')
@@ -49,8 +44,7 @@ def run(args) -> int:
 
     if not Path(args.data).is_dir():
         raise CommandError(f"--data {args.data}: no such directory")
-    cfg = ReconstructConfig(model=args.model, cloud_fit={"enabled": False} if args.no_cloud_fit else {},
-                            orientation=args.orientation,
+    cfg = ReconstructConfig(model=args.model, **pipeline_settings(args),
                             **({} if args.chunk is None else {"chunk": args.chunk}))
     try:
         model = load_model(cfg.model, cfg)

@@ -30,18 +30,30 @@ def _frames(text: str) -> tuple:
     return start, stop
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("sessions", nargs="+", metavar="S.h5", help="session files")
-    p.add_argument("--out", metavar="DIR", help="folder for the results (default: beside each session)")
-    p.add_argument("--model", metavar="PATH", help="tracking-net checkpoint (default: the shipped one)")
-    p.add_argument("--refine", choices=("tactile", "fixed", "off"), default="tactile",
-                   help="force-aware refinement (default tactile; sessions without a glove run fixed)")
+def add_pipeline_arguments(p: argparse.ArgumentParser) -> None:
+    """The pipeline options ``capture reconstruct`` and ``capture eval reconstruct`` share;
+    ``pipeline_settings(args)`` turns them into ReconstructConfig fields."""
     p.add_argument("--no-cloud-fit", action="store_true",
                    help="skip the refinement's first step, the hand fitted to the depth cloud")
     p.add_argument("--orientation", choices=ORIENTATION_MODES, default="auto",
                    help="which axis the network reads as up: auto (default) = +z in a world "
                         "frame from extrinsics, else searched on the first frame; fixed = +z; "
                         "search = always searched")
+
+
+def pipeline_settings(args) -> dict:
+    """ReconstructConfig fields from ``add_pipeline_arguments``' options."""
+    return {"cloud_fit": {"enabled": False} if args.no_cloud_fit else {},
+            "orientation": args.orientation}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("sessions", nargs="+", metavar="S.h5", help="session files")
+    p.add_argument("--out", metavar="DIR", help="folder for the results (default: beside each session)")
+    p.add_argument("--model", metavar="PATH", help="tracking-net checkpoint (default: the shipped one)")
+    p.add_argument("--refine", choices=("tactile", "fixed", "off"), default="tactile",
+                   help="force-aware refinement (default tactile; sessions without a glove run fixed)")
+    add_pipeline_arguments(p)
     p.add_argument("--frames", type=_frames, metavar="A:B", help="only camera frames A..B-1")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--resume", action="store_true", help="continue partial results")
@@ -80,8 +92,7 @@ def run(args) -> int:
         chunk = {} if args.chunk is None else {"chunk": args.chunk}
         cfg = ReconstructConfig(refine=args.refine, frames=args.frames, model=args.model,
                                 max_skew_ms=args.max_skew_ms, threads=args.threads,
-                                cloud_fit={"enabled": False} if args.no_cloud_fit else {},
-                                orientation=args.orientation, **chunk)
+                                **pipeline_settings(args), **chunk)
     except ValueError as e:
         raise CommandError(first_line(e), 2) from None
     rows = []

@@ -47,11 +47,11 @@ def error_model(net, root, split: str | None = "val", hand=None, max_sequences: 
 
     from .data import as_roots, split_sequences
     from .ik import matrix_to_axis_angle
+    from .orientation import hot_up_known, resolve
     from .tracker import Tracker
     gt_hand = hand or default_hand()
     model = gt_hand.model
     tracker = Tracker(net, hand=model, with_mesh=False)
-    from .orientation import hot_up_known, resolve
     frames = model.joint_limits.frames.to(torch.float64)
     paths = [p for r in as_roots(root) for p in split_sequences(r, split)[:max_sequences]]
     if not paths:
@@ -60,10 +60,12 @@ def error_model(net, root, split: str | None = "val", hand=None, max_sequences: 
     for p in paths:
         seq, view = load_gt_sequence(p, max_frames), HotSequence(p)
         conv = detect_convention(seq, gt_hand)
-        tracker.orientation = resolve(orientation, hot_up_known(view))
+        first = view[0].pointcloud()
+        tracker.orientation = resolve(orientation, hot_up_known(first))
         tracker.reset()
         for t in range(seq.frames):
-            pts = np.asarray(view[t].pointcloud()["points"], np.float64) * seq.scale + seq.centre
+            pc = first if t == 0 else view[t].pointcloud()
+            pts = np.asarray(pc["points"], np.float64) * seq.scale + seq.centre
             pr = tracker.step(pts, seq.forces[t])
             th, tr = _world_params(seq, conv, t)
             Rg = axis_angle_to_matrix(torch.as_tensor(th))

@@ -61,27 +61,25 @@ def evaluate(data, tracker, split: str | None = "test", max_sequences: int | Non
         view = HotSequence(p)
         h = gt_hand.with_convention(detect_convention(seq, gt_hand))
         gj, gv = h.posed(seq.pose, seq.trans)
-        true_up = "+z"
-        turn = lambda x: x            # noqa: E731
-        if rng is not None:
-            true_up, Q = O.random_turn(rng)
-            turn = lambda x, Q=Q, c=seq.centre: (x - c) @ Q.T + c   # noqa: E731
-            gj, gv = turn(gj), turn(gv)
-        up_known = rng is None and O.hot_up_known(view)
+        true_up, Q = ("+z", np.eye(3)) if rng is None else O.random_turn(rng)
+        gj, gv = O.to_net(gj, Q, seq.centre), O.to_net(gv, Q, seq.centre)
+        first = view[0].pointcloud()
+        up_known = rng is None and O.hot_up_known(first)
         tracker.orientation = O.resolve(orientation, up_known)
         tracker.reset()
         pj, pv, ious, cds = [], [], [], []
         meshes = []
         for t in range(seq.frames):
-            pts = turn(np.asarray(view[t].pointcloud()["points"], np.float64) * seq.scale
-                       + seq.centre)
+            pc = first if t == 0 else view[t].pointcloud()
+            pts = O.to_net(np.asarray(pc["points"], np.float64) * seq.scale + seq.centre, Q,
+                           seq.centre)
             t0 = time.perf_counter()
             pr = tracker.step(pts, seq.forces[t] if forces else None)
             total_ms += 1e3 * (time.perf_counter() - t0)
             frames += 1
             if t == 0:
                 up_axes.append((true_up if up_known or rng is not None else None, tracker.up_axis))
-            gtm = M.MeshQuery(turn(seq.obj_vertices[t]), seq.faces)
+            gtm = M.MeshQuery(O.to_net(seq.obj_vertices[t], Q, seq.centre), seq.faces)
             meshes.append(gtm)
             pj.append(pr.keypoints if pr.vertices is None else _ik_joints(tracker, pr))
             pv.append(pr.vertices)

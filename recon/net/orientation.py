@@ -28,10 +28,16 @@ session's world frame from its extrinsics, the simulator's world, whose HOT-layo
 their extrinsics) and ``search`` where it is not (HOT data, a session's camera frame)."""
 
 
-def hot_up_known(sequence) -> bool:
-    """Whether a HOT-layout sequence (``drivers.hot.HotSequence``) is in a world frame with +z
-    up: the simulator's frames carry their extrinsics (``camera_T_cw``), real HOT data's none."""
-    return "camera_T_cw" in sequence[0].pointcloud()
+EXTRINSICS_KEY = "camera_T_cw"
+"""The pointcloud.npz key of the simulator's extrinsics (``recon.sim.writer``); real HOT data
+has none."""
+
+
+def hot_up_known(pointcloud_keys) -> bool:
+    """Whether HOT-layout data is in a world frame with +z up, from the keys of its
+    pointcloud.npz (or of a HOT import's ``/hot/pointcloud`` group): the simulator's frames
+    carry their extrinsics, real HOT data's none."""
+    return EXTRINSICS_KEY in pointcloud_keys
 
 
 def resolve(mode: str, up_known: bool) -> str:

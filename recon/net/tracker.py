@@ -156,48 +156,46 @@ class Tracker:
         """One frame: ``points`` (n, 3) m, ``forces`` (24, 48) / (456,) calibrated or None.
         Every output is in the frame ``points`` come in."""
         from . import orientation as O
-        t = {}
         t0 = time.perf_counter()
         xs = sample_points(points, self.cfg.n_points, self.cfg.sample_pool)
-        t["sample"] = time.perf_counter() - t0
+        sample_s = time.perf_counter() - t0
         f = None if forces is None else torch.as_tensor(np.asarray(forces, np.float32))[None]
         if self._frame is None:
             pivot = xs.astype(np.float64).mean(0)
-            names = list(O.UP_CANDIDATES) if self.orientation == "search" else ["+z"]
-            best = None
-            ref = O.score_subset(xs) if len(names) > 1 else None
-            for name in names:
-                R = O.UP_CANDIDATES[name]
-                out = self._infer(xs, f, (name, R, pivot), dict(t), first=True,
-                                  surfaces=ref is not None)
-                if ref is None:
-                    best = out
-                    break
-                sc = O.fit_score(ref, out[0].vertices, out[0].mesh_vertices, out[2])
-                if best is None or sc < best[3]:
-                    best = (*out, sc)
-            pred, cur, _ = best[:3]
+            search = self.orientation == "search"
+            ref = O.score_subset(xs) if search else None
+            best, best_score = None, np.inf
+            for name in (O.UP_CANDIDATES if search else ["+z"]):
+                out = self._infer(xs, f, (name, O.UP_CANDIDATES[name], pivot), sample_s,
+                                  first=True, surfaces=search)
+                sc = (O.fit_score(ref, out[0].vertices, out[0].mesh_vertices, out[2])
+                      if search else 0.0)
+                if sc < best_score:
+                    best, best_score = out, sc
+            pred, cur, _ = best
             self._frame = (pred.up_axis, O.UP_CANDIDATES[pred.up_axis], pivot)
-            if len(names) > 1:
+            if search:
                 pred.timings["orient"] = 1e3 * (time.perf_counter() - t0) - pred.timings["total"]
                 pred.timings["total"] = 1e3 * (time.perf_counter() - t0)
         else:
-            pred, cur, _ = self._infer(xs, f, self._frame, t, first=False)
+            pred, cur, _ = self._infer(xs, f, self._frame, sample_s, first=False)
         self._prev = cur
         self._pose = (torch.as_tensor(pred.pose)[None].to(torch.float64),
                       torch.as_tensor(pred.trans)[None].to(torch.float64))
         return pred
 
-    def _infer(self, xs, f, frame, t, first: bool, surfaces: bool = False):
+    def _infer(self, xs, f, frame, sample_s: float, first: bool, surfaces: bool = False):
         """The net on the sampled cloud ``xs`` (input frame) read in ``frame`` = (up axis, R,
         pivot): (FramePrediction in the input frame, this frame's features, IK residual m).
+        ``sample_s``: the seconds ``sample_points`` took (counted in the timings);
         ``surfaces``: the mesh and the hand's vertices even without ``with_mesh`` (the up-axis
         search scores them)."""
         from . import orientation as O
         name, R, pivot = frame
         rotated = name != "+z"
+        t = {"sample": sample_s}
         last = time.perf_counter()
-        t_start = last - t.get("sample", 0.0)
+        t_start = last - sample_s
 
         def lap(k):
             nonlocal last
@@ -207,7 +205,7 @@ class Tracker:
         xn = O.to_net(xs.astype(np.float64), R, pivot).astype(np.float32) if rotated else xs
         # numpy / cKDTree indices: at batch 1 far cheaper than torch's per-iteration FPS loop
         idx = stack_indices([precompute_indices(xn, self.cfg.sa_npoints, self.cfg.sa_k)])
-        t["sample"] = t.get("sample", 0.0) + time.perf_counter() - last
+        t["sample"] += time.perf_counter() - last
         last = time.perf_counter()
         cur = self.net.encode(torch.from_numpy(xn)[None], idx)
         lap("backbone")

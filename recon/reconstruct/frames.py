@@ -72,8 +72,9 @@ class SessionFrames:
             frame = "world"
             # a HOT import of simulator output keeps the simulator's extrinsics: its world
             # has +z up; real HOT data stores none (docs/hot-format.md)
+            from recon.net.orientation import hot_up_known
             hot = session.f.get("hot")
-            up_known = hot is not None and "camera_T_cw" in hot.get("pointcloud", {})
+            up_known = hot is not None and hot_up_known(hot.get("pointcloud", {}))
         elif session.extrinsics is not None:
             frame = "world"
             up_known = True
