@@ -184,11 +184,11 @@ class NetConfig:
     @classmethod
     def cpu(cls, **kw) -> "NetConfig":
         """The shipped CPU default: N 512, tri-plane D 32 with 16 channels, d 64, d' 32, a 30 cm
-        decoder cube, 5 IK iterations (warm-started from the previous frame)."""
+        decoder cube, 15 IK iterations (warm-started from the previous frame)."""
         base = cls(n_points=512, feat_dim=64, disp_dim=32, grid=32, sa_npoints=(256, 64, 16),
                    sa_k=(16, 16, 8), sa_dims=(32, 64, 128), flow_k=8, heads=4,
                    decoder_hidden=64, unet_depth=2, sdf_samples=1024, batch_size=4, lr=5e-4,
-                   half_extent=0.15, plane_dim=16, ik_iterations=5, mesh_resolution=33,
+                   half_extent=0.15, plane_dim=16, ik_iterations=15, mesh_resolution=33,
                    loss_unit=0.15, hand_lr_scale=10.0)
         return replace(base, **kw)
 
