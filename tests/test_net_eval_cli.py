@@ -51,3 +51,15 @@ def test_eval_net_reports_the_up_axis_and_turns_the_data_on_request(tiny_box_sim
     assert [t for t, _ in turned["up_axes"]] == ["+x", "-x"]   # the seed's turns, in order
     assert turned["unknown_up_seed"] == 1 and all(u is not None for _, u in turned["up_axes"])
     assert_one_line_error(run_capture(*common, "--orientation", "down", timeout=120))
+
+
+def test_eval_net_prints_each_sequence_on_request(tiny_box_sim, tmp_path):
+    torch.manual_seed(0)
+    ckpt = save_checkpoint(tmp_path / "m.safetensors", TrackingNet(NetConfig.tiny()), {"epoch": 1})
+    r = run_capture("eval", "net", "--data", tiny_box_sim, "--split", "all", "--model", ckpt,
+                    "--max-frames", "1", "--quiet", "--per-sequence", timeout=300)
+    assert r.returncode == 0, r.stderr
+    first = [ln.split()[0] for ln in r.stdout.splitlines()[2:]]
+    first = first[:first.index("all")]              # the rows above the overall one
+    assert first[0] == "box"
+    assert sorted(first[1:]) == ["box00-Sequence001-Depth001", "box01-Sequence001-Depth001"]

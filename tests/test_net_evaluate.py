@@ -35,3 +35,17 @@ def test_evaluate_reports_every_metric(sim):
         assert math.isfinite(r[k]), k
     assert 0 <= r["iou_pct"] <= 100 and r["mpjpe_mm"] > 0
     assert r["empty_meshes"] <= 2 and "cd_mm" in r and "ciou_pct" in r
+
+
+def test_each_sequence_is_reported_and_a_repeated_name_kept_apart(sim):
+    """The same root twice: two sequences of one name, each its own row; the category and the
+    overall figures pool their frames."""
+    torch.manual_seed(0)
+    tr = Tracker(TrackingNet(NetConfig.tiny()), ik_iterations=3, mesh_resolution=8)
+    r = evaluate([sim, sim], tr, split=None)
+    seqs = r["per_sequence"]
+    assert len(seqs) == 2 and r["frames"] == 4 and r["per_category"]["box"]["frames"] == 4
+    first, second = seqs
+    assert first == "box00-Sequence001-Depth001" and second.startswith(first + " (")
+    assert [s["frames"] for s in seqs.values()] == [2, 2]
+    assert math.isclose(r["mpjpe_mm"], (seqs[first]["mpjpe_mm"] + seqs[second]["mpjpe_mm"]) / 2)

@@ -4,24 +4,46 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+
 from capture.cli import main
 from helpers import recon_data as R
 
 
 def test_eval_reconstruct_json(tiny_box_sim, capsys):
     rc = main(["eval", "reconstruct", "--data", str(tiny_box_sim), "--split", "all",
-               "--max-sequences", "1", "--model", str(R.checkpoint()), "--json"])
+               "--max-sequences", "2", "--model", str(R.checkpoint()), "--json"])
     out = capsys.readouterr().out
     assert rc == 0, out
     res = json.loads(out.strip().splitlines()[-1])
     assert set(res) >= {"net", "tactile", "fixed", "ms_per_frame", "frames", "per_category"}
-    assert res["frames"] == R.FRAMES
+    assert res["frames"] == 2 * R.FRAMES
     for s in ("net", "tactile", "fixed"):
         r = res[s]
-        assert r["frames"] == R.FRAMES and r["mpjpe_mm"] > 0 and r["pd_mm"] >= 0
+        assert r["frames"] == 2 * R.FRAMES and r["mpjpe_mm"] > 0 and r["pd_mm"] >= 0
         assert 0 <= r["iou_pct"] <= 100
     assert res["net"]["iou_pct"] == res["tactile"]["iou_pct"]      # one object for every stage
     assert set(res["per_category"]) == {"box"}
+    # each sequence on its own; the category pools their frames
+    assert set(res["per_sequence"]) == set(res["sequences"]) and len(res["sequences"]) == 2
+    for s in ("net", "tactile", "fixed"):
+        seqs = [res["per_sequence"][n][s] for n in res["sequences"]]
+        assert [r["frames"] for r in seqs] == [R.FRAMES, R.FRAMES]
+        assert np.isclose(res["per_category"]["box"][s]["mpjpe_mm"],
+                          np.mean([r["mpjpe_mm"] for r in seqs]))
     ms = res["ms_per_frame"]
     assert ms["net"] > 0 and ms["refine_tactile"] > 0 and ms["write"] > 0
     assert main(["eval", "reconstruct", "--data", "/no/such/dir"]) == 1
+
+
+def test_eval_reconstruct_prints_each_sequence_on_request(tiny_box_sim, capsys):
+    args = ["eval", "reconstruct", "--data", str(tiny_box_sim), "--split", "all",
+            "--max-sequences", "2", "--max-frames", "1", "--model", str(R.checkpoint())]
+    assert main(args) == 0
+    plain = capsys.readouterr().out
+    assert main(args + ["--per-sequence"]) == 0
+    out = capsys.readouterr().out
+    names = [ln.strip("[]") for ln in out.splitlines() if ln.startswith("[")]
+    assert names[:2] == ["all", "box"] and len(names) == 4
+    assert all("-Sequence" in n for n in names[2:])
+    assert sum(ln.startswith("[") for ln in plain.splitlines()) == 2

@@ -61,6 +61,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--split", default="test", choices=("train", "val", "test", "all"),
                    help="sequences from ROOT/*/<split>.lst (default test; all = every one)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.add_argument("--per-sequence", action="store_true",
+                   help="also print each sequence's row (the JSON always has per_sequence)")
     p.add_argument("--ablation", action="store_true", help="also the inference-time ablations")
     p.add_argument("--error-model", action="store_true",
                    help="compute the pose error model on the split and store it in --model")
@@ -183,10 +185,14 @@ def run(args) -> int:
         return 0
     print(f"{out['frames']} frames ({args.split}), {out['ms_per_frame']:.1f} ms per frame, "
           f"{out['empty_meshes']} empty meshes")
-    print(f"{'category':12s} {'IoU %':>7s} {'CD mm':>7s} {'MPJPE':>7s} {'PD mm':>7s} {'CIoU %':>7s} frames")
-    rows = list(out["per_category"].items()) + [("all", out)]
+    rows = list(out["per_category"].items())
+    if args.per_sequence:
+        rows += list(out["per_sequence"].items())
+    rows.append(("all", out))
+    w = max(12, *(len(c) for c, _ in rows))
+    print(f"{'category':{w}s} {'IoU %':>7s} {'CD mm':>7s} {'MPJPE':>7s} {'PD mm':>7s} {'CIoU %':>7s} frames")
     for c, r in rows:
-        print(f"{c:12s} {_fmt(r['iou_pct']):>7s} {_fmt(r['cd_mm']):>7s} {_fmt(r['mpjpe_mm']):>7s} "
+        print(f"{c:{w}s} {_fmt(r['iou_pct']):>7s} {_fmt(r['cd_mm']):>7s} {_fmt(r['mpjpe_mm']):>7s} "
               f"{_fmt(r['pd_mm']):>7s} {_fmt(r['ciou_pct']):>7s} {r['frames']}")
     ups = out["up_axes"]
     if args.orientation != "fixed":

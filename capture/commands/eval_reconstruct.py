@@ -15,7 +15,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
                     "output, real HOT directories) as a session, reconstructs it as 'capture "
                     "reconstruct' does with --refine tactile and fixed, then scores object IoU, "
                     "CD and hand MPJPE, PD, CIoU for the network alone and after each refinement, "
-                    "per category, and ms per frame for each stage.")
+                    "per category (and per sequence with --per-sequence), and ms per frame for "
+                    "each stage.")
     p.add_argument("--data", required=True, metavar="DIR", help="HOT-layout data with ground truth")
     p.add_argument("--split", default="test", help="split list to evaluate (default test; 'all': every sequence)")
     p.add_argument("--model", metavar="PATH", help="tracking-net checkpoint (default: the shipped one)")
@@ -25,8 +26,11 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="frames refined per batch (default: ReconstructConfig's)")
     add_pipeline_arguments(p)
     p.add_argument("--iou-samples", type=integer(min=100_000), default=100_000)
+    p.add_argument("--per-sequence", action="store_true",
+                   help="also print each sequence's table (the JSON always has per_sequence)")
     p.add_argument("--json", action="store_true",
-                   help='one JSON object: {"net", "tactile", "fixed", "ms_per_frame", "frames", ...}')
+                   help='one JSON object: {"net", "tactile", "fixed", "ms_per_frame", "frames", '
+                        '"per_category", "per_sequence", ...}')
     return p
 
 
@@ -68,7 +72,10 @@ def run(args) -> int:
         return 0
     print(f"{res['frames']} frames, {len(res['sequences'])} sequences")
     head = f"{'stage':8} {'IoU %':>7} {'CD mm':>7} {'MPJPE mm':>9} {'PD mm':>7} {'CIoU %':>7}"
-    for title, block in [("all", {s: res[s] for s in STAGES})] + list(res["per_category"].items()):
+    blocks = [("all", {s: res[s] for s in STAGES})] + list(res["per_category"].items())
+    if args.per_sequence:
+        blocks += list(res["per_sequence"].items())
+    for title, block in blocks:
         print(f"\n[{title}]\n{head}")
         for s in STAGES:
             r = block[s]

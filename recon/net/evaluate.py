@@ -30,7 +30,8 @@ def evaluate(data, tracker, split: str | None = "test", max_sequences: int | Non
              max_frames: int | None = None, iou_samples: int = 100_000, progress=None,
              forces: bool = True, orientation: str = "auto", turn_seed: int | None = None) -> dict:
     """{"iou_pct", "cd_mm", "mpjpe_mm", "pd_mm", "ciou_pct", "ms_per_frame", "frames",
-    "empty_meshes", "up_axes", "per_category": {cat: {...}}} over the split's sequences (None:
+    "empty_meshes", "up_axes", "per_category": {cat: {...}}, "per_sequence": {name: {...}}}
+    over the split's sequences (None:
     all) of ``data`` (one root or a list). ``forces=False``: the glove is withheld (no tactile
     input; the tracker's contact comes from its classifier). ``orientation``: the run's mode
     (``recon.net.orientation.ORIENTATION_MODES``; ``auto``: a sequence that carries its
@@ -52,7 +53,8 @@ def evaluate(data, tracker, split: str | None = "test", max_sequences: int | Non
     gt_hand = _HANDS.get(tracker.hand)
     if gt_hand is None:          # building one costs ~1 s; an ablation evaluates 5 times
         gt_hand = _HANDS[tracker.hand] = HotHandForward(tracker.hand)
-    rows: dict[str, dict[str, list]] = {}
+    keys = ("iou", "cd", "mpjpe", "pd", "ciou")
+    rows: dict[str, dict[str, list]] = {}           # per sequence
     total_ms, frames, empty = 0.0, 0, 0
     rng = None if turn_seed is None else np.random.default_rng(turn_seed)
     up_axes = []
@@ -93,22 +95,31 @@ def evaluate(data, tracker, split: str | None = "test", max_sequences: int | Non
             if progress:
                 progress(seq.name, t, seq.frames)
         hm = M.hand_metrics(np.stack(pj), gj, np.stack(pv), gv, meshes)
-        r = rows.setdefault(category(seq.name), {k: [] for k in ("iou", "cd", "mpjpe", "pd", "ciou")})
-        r["iou"] += ious
-        r["cd"] += cds
-        r["mpjpe"] += list(hm.per_frame_mpjpe_mm)
-        r["pd"] += list(hm.per_frame_pd_mm)
-        r["ciou"] += [x for x in hm.per_frame_ciou_pct if np.isfinite(x)]
+        rows[sequence_key(rows, seq.name, p)] = {"iou": ious, "cd": cds, "mpjpe": list(hm.per_frame_mpjpe_mm),
+                                         "pd": list(hm.per_frame_pd_mm),
+                                         "ciou": [x for x in hm.per_frame_ciou_pct if np.isfinite(x)]}
 
     def summary(r):
         m = lambda v: float(np.mean(v)) if len(v) else float("nan")   # noqa: E731
         return {"iou_pct": m(r["iou"]), "cd_mm": m(r["cd"]), "mpjpe_mm": m(r["mpjpe"]),
                 "pd_mm": m(r["pd"]), "ciou_pct": m(r["ciou"]), "frames": len(r["iou"])}
-    allr = {k: sum((r[k] for r in rows.values()), []) for k in ("iou", "cd", "mpjpe", "pd", "ciou")}
-    out = summary(allr)
+
+    def pool(rs):
+        return {k: sum((r[k] for r in rs), []) for k in keys}
+    cats: dict[str, list] = {}
+    for name, r in rows.items():
+        cats.setdefault(category(name), []).append(r)
+    out = summary(pool(list(rows.values())))
     out.update(ms_per_frame=total_ms / max(frames, 1), frames=frames, empty_meshes=empty,
-               up_axes=up_axes, per_category={c: summary(r) for c, r in sorted(rows.items())})
+               up_axes=up_axes, per_category={c: summary(pool(rs)) for c, rs in sorted(cats.items())},
+               per_sequence={n: summary(r) for n, r in rows.items()})
     return out
+
+
+def sequence_key(rows: dict, name: str, path) -> str:
+    """A sequence's key in per-sequence results: its name, or name (path) where several roots
+    hold a sequence of that name."""
+    return name if name not in rows else f"{name} ({path})"
 
 
 def _ik_joints(tracker, pr) -> np.ndarray:

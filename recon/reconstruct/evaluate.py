@@ -26,7 +26,8 @@ def evaluate(data, config: ReconstructConfig | None = None, split: str | None = 
              max_sequences: int | None = None, max_frames: int | None = None,
              iou_samples: int = 100_000, model=None, progress=None) -> dict:
     """``{"net": {...}, "tactile": {...}, "fixed": {...}, "ms_per_frame": {...}, "frames": N,
-    "sequences": [...], "per_category": {cat: {stage: {...}}}}``; each stage dict holds
+    "sequences": [...], "per_category": {cat: {stage: {...}}}, "per_sequence": {name: {stage:
+    {...}}}}``; each stage dict holds
     iou_pct, cd_mm (the network's object: the same for every stage), mpjpe_mm, pd_mm,
     ciou_pct, frames. ``progress(sequence name, stage)`` before each run."""
     from drivers.errors import HotFormatError
@@ -34,7 +35,7 @@ def evaluate(data, config: ReconstructConfig | None = None, split: str | None = 
     from recon.eval_refine import detect_convention, load_gt_sequence
     from recon.force_hand import HotHandForward
     from recon.net.data import split_sequences
-    from recon.net.evaluate import category
+    from recon.net.evaluate import sequence_key, category
     from sessions.hot_io import import_hot
     from sessions.reconstruction import open_reconstruction
 
@@ -46,7 +47,7 @@ def evaluate(data, config: ReconstructConfig | None = None, split: str | None = 
         raise HotFormatError(f"{data}: no sequences in split {split!r}")
     model = model or load_model(cfg.model, cfg)
     gt_hand = HotHandForward(model.tracker.hand)
-    rows: dict[str, dict[str, dict[str, list]]] = {}
+    rows: dict[str, dict[str, dict[str, list]]] = {}        # per sequence, then stage
     ms = {"net": [], "refine_tactile": [], "refine_fixed": [], "write": []}
     names = []
     with tempfile.TemporaryDirectory(prefix="vitam-eval-recon-") as tmp:
@@ -58,7 +59,7 @@ def evaluate(data, config: ReconstructConfig | None = None, split: str | None = 
             gj, gv = h.posed(seq.pose, seq.trans)
             meshes = [M.MeshQuery(v, seq.faces) for v in seq.obj_vertices]
             sess = import_hot(p, tmp / f"s{k:04d}.h5")
-            cat = rows.setdefault(category(seq.name), {s: _empty() for s in STAGES})
+            cat = rows[sequence_key(rows, seq.name, p)] = {s: _empty() for s in STAGES}
             for mode in ("tactile", "fixed"):
                 if progress:
                     progress(seq.name, mode)
@@ -104,7 +105,12 @@ def evaluate(data, config: ReconstructConfig | None = None, split: str | None = 
                                            out["ms_per_frame"]["write"])
     out["frames"] = int(out["net"]["frames"])
     out["sequences"] = names
-    out["per_category"] = {c: {s: _summary(r[s]) for s in STAGES} for c, r in sorted(rows.items())}
+    cats: dict[str, list] = {}
+    for name, r in rows.items():
+        cats.setdefault(category(name), []).append(r)
+    out["per_category"] = {c: {s: _summary(_pool([r[s] for r in rs])) for s in STAGES}
+                           for c, rs in sorted(cats.items())}
+    out["per_sequence"] = {n: {s: _summary(r[s]) for s in STAGES} for n, r in rows.items()}
     out["config"] = cfg.to_dict()
     out["model_sha256"] = model.info.get("sha256")
     return out
