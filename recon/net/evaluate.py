@@ -31,8 +31,7 @@ def evaluate(data, tracker, split: str | None = "test", max_sequences: int | Non
              forces: bool = True, orientation: str = "auto", turn_seed: int | None = None) -> dict:
     """{"iou_pct", "cd_mm", "mpjpe_mm", "pd_mm", "ciou_pct", "ms_per_frame", "frames",
     "empty_meshes", "up_axes", "per_category": {cat: {...}}, "per_sequence": {name: {...}}}
-    over the split's sequences (None:
-    all) of ``data`` (one root or a list). ``forces=False``: the glove is withheld (no tactile
+    over the split's sequences (None: all) of ``data`` (one root or a list). ``forces=False``: the glove is withheld (no tactile
     input; the tracker's contact comes from its classifier). ``orientation``: the run's mode
     (``recon.net.orientation.ORIENTATION_MODES``; ``auto``: a sequence that carries its
     extrinsics, as the simulator's do, is in a world frame with +z up). ``turn_seed``: each
@@ -95,9 +94,10 @@ def evaluate(data, tracker, split: str | None = "test", max_sequences: int | Non
             if progress:
                 progress(seq.name, t, seq.frames)
         hm = M.hand_metrics(np.stack(pj), gj, np.stack(pv), gv, meshes)
-        rows[sequence_key(rows, seq.name, p)] = {"iou": ious, "cd": cds, "mpjpe": list(hm.per_frame_mpjpe_mm),
-                                         "pd": list(hm.per_frame_pd_mm),
-                                         "ciou": [x for x in hm.per_frame_ciou_pct if np.isfinite(x)]}
+        rows[sequence_key(rows, seq.name, p)] = {
+            "iou": ious, "cd": cds, "mpjpe": list(hm.per_frame_mpjpe_mm),
+            "pd": list(hm.per_frame_pd_mm),
+            "ciou": [x for x in hm.per_frame_ciou_pct if np.isfinite(x)]}
 
     def summary(r):
         m = lambda v: float(np.mean(v)) if len(v) else float("nan")   # noqa: E731
@@ -106,12 +106,10 @@ def evaluate(data, tracker, split: str | None = "test", max_sequences: int | Non
 
     def pool(rs):
         return {k: sum((r[k] for r in rs), []) for k in keys}
-    cats: dict[str, list] = {}
-    for name, r in rows.items():
-        cats.setdefault(category(name), []).append(r)
     out = summary(pool(list(rows.values())))
     out.update(ms_per_frame=total_ms / max(frames, 1), frames=frames, empty_meshes=empty,
-               up_axes=up_axes, per_category={c: summary(pool(rs)) for c, rs in sorted(cats.items())},
+               up_axes=up_axes,
+               per_category={c: summary(pool(rs)) for c, rs in by_category(rows).items()},
                per_sequence={n: summary(r) for n, r in rows.items()})
     return out
 
@@ -120,6 +118,14 @@ def sequence_key(rows: dict, name: str, path) -> str:
     """A sequence's key in per-sequence results: its name, or name (path) where several roots
     hold a sequence of that name."""
     return name if name not in rows else f"{name} ({path})"
+
+
+def by_category(rows: dict) -> dict[str, list]:
+    """Per-sequence results (keyed as ``sequence_key`` makes them) grouped by category, sorted."""
+    cats: dict[str, list] = {}
+    for name, r in rows.items():
+        cats.setdefault(category(name), []).append(r)
+    return dict(sorted(cats.items()))
 
 
 def _ik_joints(tracker, pr) -> np.ndarray:

@@ -35,7 +35,7 @@ def evaluate(data, config: ReconstructConfig | None = None, split: str | None = 
     from recon.eval_refine import detect_convention, load_gt_sequence
     from recon.force_hand import HotHandForward
     from recon.net.data import split_sequences
-    from recon.net.evaluate import sequence_key, category
+    from recon.net.evaluate import by_category, sequence_key
     from sessions.hot_io import import_hot
     from sessions.reconstruction import open_reconstruction
 
@@ -59,7 +59,7 @@ def evaluate(data, config: ReconstructConfig | None = None, split: str | None = 
             gj, gv = h.posed(seq.pose, seq.trans)
             meshes = [M.MeshQuery(v, seq.faces) for v in seq.obj_vertices]
             sess = import_hot(p, tmp / f"s{k:04d}.h5")
-            cat = rows[sequence_key(rows, seq.name, p)] = {s: _empty() for s in STAGES}
+            seq_row = rows[sequence_key(rows, seq.name, p)] = {s: _empty() for s in STAGES}
             for mode in ("tactile", "fixed"):
                 if progress:
                     progress(seq.name, mode)
@@ -76,7 +76,7 @@ def evaluate(data, config: ReconstructConfig | None = None, split: str | None = 
                         pj = np.stack([r.hand(i, refined).joints for i in range(r.frames)])
                         pv = np.stack([r.hand(i, refined).vertices for i in range(r.frames)])
                         hm = M.hand_metrics(pj, gj[idx], pv, gv[idx], [meshes[j] for j in idx])
-                        row = cat[stage]
+                        row = seq_row[stage]
                         row["mpjpe"] += list(hm.per_frame_mpjpe_mm)
                         row["pd"] += list(hm.per_frame_pd_mm)
                         row["ciou"] += [x for x in hm.per_frame_ciou_pct if np.isfinite(x)]
@@ -94,8 +94,8 @@ def evaluate(data, config: ReconstructConfig | None = None, split: str | None = 
                             else:
                                 ious.append(0.0)
                         for s in STAGES:      # one object for every stage
-                            cat[s]["iou"] += ious
-                            cat[s]["cd"] += cds
+                            seq_row[s]["iou"] += ious
+                            seq_row[s]["cd"] += cds
                     ms[f"refine_{mode}"] += list(d["refine_ms"])
     out = {s: _summary(_pool([c[s] for c in rows.values()])) for s in STAGES}
     m = lambda v: float(np.mean(v)) if len(v) else float("nan")   # noqa: E731
@@ -105,11 +105,8 @@ def evaluate(data, config: ReconstructConfig | None = None, split: str | None = 
                                            out["ms_per_frame"]["write"])
     out["frames"] = int(out["net"]["frames"])
     out["sequences"] = names
-    cats: dict[str, list] = {}
-    for name, r in rows.items():
-        cats.setdefault(category(name), []).append(r)
     out["per_category"] = {c: {s: _summary(_pool([r[s] for r in rs])) for s in STAGES}
-                           for c, rs in sorted(cats.items())}
+                           for c, rs in by_category(rows).items()}
     out["per_sequence"] = {n: {s: _summary(r[s]) for s in STAGES} for n, r in rows.items()}
     out["config"] = cfg.to_dict()
     out["model_sha256"] = model.info.get("sha256")
