@@ -94,3 +94,27 @@ def test_ik_warm_start_tracks_a_moving_hand_with_few_iterations():
     before = float((first.joints - t2).norm(dim=-1).mean())
     warm = solve(hand, t2, iterations=5, init=(first.pose, first.trans))
     assert float(warm.error) < 3e-3 and float(warm.error) < 0.5 * before
+
+
+def test_the_up_axis_search_scores_with_its_own_ik_and_answers_with_the_trackers(monkeypatch):
+    """The six candidates are scored with ``orientation.SEARCH_IK_ITERATIONS`` of IK; the
+    chosen axis's first frame then carries the tracker's own IK (a fresh solve of its votes)."""
+    from recon.net import orientation as O
+    from recon.net import tracker as T
+    from recon.net.ik import solve
+    counts = []
+    real = T.HandDecoder.pose
+
+    def counted(hand, kp, iterations=30, **kw):
+        counts.append(iterations)
+        return real(hand, kp, iterations, **kw)
+    monkeypatch.setattr(T.HandDecoder, "pose", staticmethod(counted))
+    tr = Tracker(_net(), ik_iterations=2, mesh_resolution=8, orientation="search")
+    pred = tr.step(np.random.default_rng(1).random((400, 3)) * 0.2)
+    assert counts == [O.SEARCH_IK_ITERATIONS] * len(O.UP_CANDIDATES) + [2]
+    assert pred.up_axis == tr.up_axis and "orient" in pred.timings
+    fresh = solve(tr.hand, torch.as_tensor(pred.keypoints)[None], iterations=2)
+    assert np.allclose(pred.pose, fresh.pose[0].numpy())
+    assert np.allclose(pred.trans, fresh.trans[0].numpy())
+    tr.step(np.random.default_rng(2).random((400, 3)) * 0.2)
+    assert counts[-1] == 2                                  # later frames: no search

@@ -68,6 +68,12 @@ stray points must not outweigh how well the rest are explained."""
 SCORE_POINTS = 2000
 """Input points the score looks at (an even subset, fixed)."""
 
+SEARCH_IK_ITERATIONS = 5
+"""L-BFGS iterations of the IK whose residual each candidate is scored with: the count the
+search was designed and validated with (docs/network.md). More iterations shrink every
+candidate's residual and blur the score (15: the validation root's turned MPJPE 19.6 -> 24.3
+mm); the chosen axis is then solved with the tracker's own count."""
+
 
 def to_net(points: np.ndarray, R: np.ndarray, pivot: np.ndarray) -> np.ndarray:
     """Input frame -> the net's frame: R (p - c) + c, points (..., 3) m."""

@@ -167,13 +167,17 @@ class Tracker:
             best, best_score = None, np.inf
             for name in (O.UP_CANDIDATES if search else ["+z"]):
                 out = self._infer(xs, f, (name, O.UP_CANDIDATES[name], pivot), sample_s,
-                                  first=True, surfaces=search)
+                                  first=True, surfaces=search,
+                                  ik_iterations=O.SEARCH_IK_ITERATIONS if search else None)
                 sc = (O.fit_score(ref, out[0].vertices, out[0].mesh_vertices, out[2])
                       if search else 0.0)
                 if sc < best_score:
                     best, best_score = out, sc
             pred, cur, _ = best
             self._frame = (pred.up_axis, O.UP_CANDIDATES[pred.up_axis], pivot)
+            if search and self.ik_iterations != O.SEARCH_IK_ITERATIONS:
+                # the chosen axis as a fixed-axis step gives it: the tracker's own IK
+                pred, cur, _ = self._infer(xs, f, self._frame, sample_s, first=True)
             if search:
                 pred.timings["orient"] = 1e3 * (time.perf_counter() - t0) - pred.timings["total"]
                 pred.timings["total"] = 1e3 * (time.perf_counter() - t0)
@@ -184,12 +188,13 @@ class Tracker:
                       torch.as_tensor(pred.trans)[None].to(torch.float64))
         return pred
 
-    def _infer(self, xs, f, frame, sample_s: float, first: bool, surfaces: bool = False):
+    def _infer(self, xs, f, frame, sample_s: float, first: bool, surfaces: bool = False,
+               ik_iterations: int | None = None):
         """The net on the sampled cloud ``xs`` (input frame) read in ``frame`` = (up axis, R,
         pivot): (FramePrediction in the input frame, this frame's features, IK residual m).
         ``sample_s``: the seconds ``sample_points`` took (counted in the timings);
         ``surfaces``: the mesh and the hand's vertices even without ``with_mesh`` (the up-axis
-        search scores them)."""
+        search scores them); ``ik_iterations``: instead of the tracker's."""
         from . import orientation as O
         name, R, pivot = frame
         rotated = name != "+z"
@@ -227,8 +232,9 @@ class Tracker:
             kp = torch.from_numpy(O.from_net(kp[0].numpy().astype(np.float64), R, pivot)
                                   .astype(kp.numpy().dtype))[None]
         init = self._pose if self.warm_start else None
-        res, hv = HandDecoder.pose(self.hand, kp, self.ik_iterations, with_mesh=with_mesh,
-                                   init=init)
+        res, hv = HandDecoder.pose(self.hand, kp,
+                                   self.ik_iterations if ik_iterations is None else ik_iterations,
+                                   with_mesh=with_mesh, init=init)
         if f is not None and "contact" not in self.ablate:
             from .contact import active_taxels
             contact = active_taxels(f, self.cfg.contact_threshold)[0].numpy()
