@@ -78,7 +78,7 @@ def main(argv=None) -> int:
         seq, view = load_gt_sequence(p), HotSequence(p)
         tracker.reset()
         for t in range(seq.frames):
-            pts = np.asarray(view[t].pointcloud()["points"], np.float64) * seq.scale + seq.centre
+            pts = seq.metres(view[t].pointcloud()["points"])
             pr = tracker.step(pts, seq.forces[t])
             if t == 0:
                 searcher.reset()

@@ -110,6 +110,11 @@ class GTSequence:
     def frames(self) -> int:
         return len(self.pose)
 
+    def metres(self, points_n) -> np.ndarray:
+        """Points in HOT's normalised frame (e.g. a pointcloud.npz's ``points``) -> world
+        metres: p * s + c, float64."""
+        return np.asarray(points_n, np.float64) * self.scale + self.centre
+
 
 def load_gt_sequence(path: str | Path, max_frames: int | None = None) -> GTSequence:
     """Read one DepthNNN directory; HotFormatError when it has no ground truth."""

@@ -65,8 +65,7 @@ def error_model(net, root, split: str | None = "val", hand=None, max_sequences: 
         tracker.reset()
         for t in range(seq.frames):
             pc = first if t == 0 else view[t].pointcloud()
-            pts = np.asarray(pc["points"], np.float64) * seq.scale + seq.centre
-            pr = tracker.step(pts, seq.forces[t])
+            pr = tracker.step(seq.metres(pc["points"]), seq.forces[t])
             th, tr = _world_params(seq, conv, t)
             Rg = axis_angle_to_matrix(torch.as_tensor(th))
             Rp = axis_angle_to_matrix(torch.as_tensor(pr.pose, dtype=torch.float64).reshape(16, 3))

@@ -31,12 +31,13 @@ def evaluate(data, tracker, split: str | None = "test", max_sequences: int | Non
              forces: bool = True, orientation: str = "auto", turn_seed: int | None = None) -> dict:
     """{"iou_pct", "cd_mm", "mpjpe_mm", "pd_mm", "ciou_pct", "ms_per_frame", "frames",
     "empty_meshes", "up_axes", "per_category": {cat: {...}}, "per_sequence": {name: {...}}}
-    over the split's sequences (None: all) of ``data`` (one root or a list). ``forces=False``: the glove is withheld (no tactile
-    input; the tracker's contact comes from its classifier). ``orientation``: the run's mode
-    (``recon.net.orientation.ORIENTATION_MODES``; ``auto``: a sequence that carries its
-    extrinsics, as the simulator's do, is in a world frame with +z up). ``turn_seed``: each
-    sequence is first turned so that a random axis is up (seeded; the ground truth with it) and
-    its extrinsics are withheld: the accuracy when the input's vertical is unknown.
+    over the split's sequences (None: all) of ``data`` (one root or a list). ``forces=False``:
+    the glove is withheld (no tactile input; the tracker's contact comes from its classifier).
+    ``orientation``: the run's mode (``recon.net.orientation.ORIENTATION_MODES``; ``auto``: a
+    sequence that carries its extrinsics, as the simulator's do, is in a world frame with +z
+    up). ``turn_seed``: each sequence is first turned so that a random axis is up (seeded;
+    the ground truth with it) and its extrinsics are withheld: the accuracy when the input's
+    vertical is unknown.
     ``up_axes``: per sequence, (true up axis of the input, the one the tracker read as up)."""
     from drivers.hot import HotSequence
     from recon import metrics as M
@@ -52,7 +53,6 @@ def evaluate(data, tracker, split: str | None = "test", max_sequences: int | Non
     gt_hand = _HANDS.get(tracker.hand)
     if gt_hand is None:          # building one costs ~1 s; an ablation evaluates 5 times
         gt_hand = _HANDS[tracker.hand] = HotHandForward(tracker.hand)
-    keys = ("iou", "cd", "mpjpe", "pd", "ciou")
     rows: dict[str, dict[str, list]] = {}           # per sequence
     total_ms, frames, empty = 0.0, 0, 0
     rng = None if turn_seed is None else np.random.default_rng(turn_seed)
@@ -72,8 +72,7 @@ def evaluate(data, tracker, split: str | None = "test", max_sequences: int | Non
         meshes = []
         for t in range(seq.frames):
             pc = first if t == 0 else view[t].pointcloud()
-            pts = O.to_net(np.asarray(pc["points"], np.float64) * seq.scale + seq.centre, Q,
-                           seq.centre)
+            pts = O.to_net(seq.metres(pc["points"]), Q, seq.centre)
             t0 = time.perf_counter()
             pr = tracker.step(pts, seq.forces[t] if forces else None)
             total_ms += 1e3 * (time.perf_counter() - t0)
@@ -99,19 +98,33 @@ def evaluate(data, tracker, split: str | None = "test", max_sequences: int | Non
             "pd": list(hm.per_frame_pd_mm),
             "ciou": [x for x in hm.per_frame_ciou_pct if np.isfinite(x)]}
 
-    def summary(r):
-        m = lambda v: float(np.mean(v)) if len(v) else float("nan")   # noqa: E731
-        return {"iou_pct": m(r["iou"]), "cd_mm": m(r["cd"]), "mpjpe_mm": m(r["mpjpe"]),
-                "pd_mm": m(r["pd"]), "ciou_pct": m(r["ciou"]), "frames": len(r["iou"])}
-
-    def pool(rs):
-        return {k: sum((r[k] for r in rs), []) for k in keys}
     out = summary(pool(list(rows.values())))
     out.update(ms_per_frame=total_ms / max(frames, 1), frames=frames, empty_meshes=empty,
                up_axes=up_axes,
                per_category={c: summary(pool(rs)) for c, rs in by_category(rows).items()},
                per_sequence={n: summary(r) for n, r in rows.items()})
     return out
+
+
+METRICS = ("iou", "cd", "mpjpe", "pd", "ciou")
+"""Per-frame lists a result row holds: IoU % (one per frame: 0 for an empty mesh), CD mm (frames
+with a mesh), MPJPE mm, PD mm, CIoU % (frames where it is defined)."""
+
+
+def empty_row() -> dict:
+    return {k: [] for k in METRICS}
+
+
+def pool(rows: list[dict]) -> dict:
+    """Rows' per-frame lists joined (a category from its sequences, the whole set)."""
+    return {k: sum((r[k] for r in rows), []) for k in METRICS}
+
+
+def summary(row: dict) -> dict:
+    """A row's means: iou_pct, cd_mm, mpjpe_mm, pd_mm, ciou_pct (NaN where empty) and frames."""
+    m = lambda v: float(np.mean(v)) if len(v) else float("nan")   # noqa: E731
+    return {"iou_pct": m(row["iou"]), "cd_mm": m(row["cd"]), "mpjpe_mm": m(row["mpjpe"]),
+            "pd_mm": m(row["pd"]), "ciou_pct": m(row["ciou"]), "frames": len(row["iou"])}
 
 
 def sequence_key(rows: dict, name: str, path) -> str:

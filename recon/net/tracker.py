@@ -162,39 +162,48 @@ class Tracker:
         f = None if forces is None else torch.as_tensor(np.asarray(forces, np.float32))[None]
         if self._frame is None:
             pivot = xs.astype(np.float64).mean(0)
-            search = self.orientation == "search"
-            ref = O.score_subset(xs) if search else None
-            best, best_score = None, np.inf
-            for name in (O.UP_CANDIDATES if search else ["+z"]):
-                out = self._infer(xs, f, (name, O.UP_CANDIDATES[name], pivot), sample_s,
-                                  first=True, surfaces=search,
-                                  ik_iterations=O.SEARCH_IK_ITERATIONS if search else None)
-                sc = (O.fit_score(ref, out[0].vertices, out[0].mesh_vertices, out[2])
-                      if search else 0.0)
-                if sc < best_score:
-                    best, best_score = out, sc
-            pred, cur, _ = best
-            self._frame = (pred.up_axis, O.UP_CANDIDATES[pred.up_axis], pivot)
-            if search and self.ik_iterations != O.SEARCH_IK_ITERATIONS:
-                # the chosen axis as a fixed-axis step gives it: the tracker's own IK
-                pred, cur, _ = self._infer(xs, f, self._frame, sample_s, first=True)
-            if search:
+            if self.orientation == "search":
+                pred, p = self._search(xs, f, pivot, sample_s)
                 pred.timings["orient"] = 1e3 * (time.perf_counter() - t0) - pred.timings["total"]
                 pred.timings["total"] = 1e3 * (time.perf_counter() - t0)
+            else:
+                p = self._infer(xs, f, ("+z", O.UP_CANDIDATES["+z"], pivot), sample_s, first=True)
+                pred = self._decode(p, f, self.ik_iterations)[0]
+            self._frame = p.frame
         else:
-            pred, cur, _ = self._infer(xs, f, self._frame, sample_s, first=False)
-        self._prev = cur
+            p = self._infer(xs, f, self._frame, sample_s, first=False)
+            pred = self._decode(p, f, self.ik_iterations)[0]
+        self._prev = p.cur
         self._pose = (torch.as_tensor(pred.pose)[None].to(torch.float64),
                       torch.as_tensor(pred.trans)[None].to(torch.float64))
         return pred
 
-    def _infer(self, xs, f, frame, sample_s: float, first: bool, surfaces: bool = False,
-               ik_iterations: int | None = None):
+    def _search(self, xs, f, pivot, sample_s: float):
+        """The up-axis search on a sequence's first frame: the net read with each candidate
+        axis as up, its votes solved with ``orientation.SEARCH_IK_ITERATIONS`` of IK and scored
+        (``orientation.fit_score``); the best pass's hand is then solved with the tracker's own
+        IK. Returns (FramePrediction, the chosen _Pass)."""
+        from . import orientation as O
+        ref = O.score_subset(xs)
+        best = None
+        for name, R in O.UP_CANDIDATES.items():
+            p = self._infer(xs, f, (name, R, pivot), sample_s, first=True, surfaces=True)
+            pred, err = self._decode(p, f, O.SEARCH_IK_ITERATIONS, surfaces=True)
+            sc = O.fit_score(ref, pred.vertices, pred.mesh_vertices, err)
+            if best is None or sc < best[0]:
+                best = (sc, p, pred)
+        _, p, pred = best
+        if self.ik_iterations != O.SEARCH_IK_ITERATIONS:
+            pred = self._decode(p, f, self.ik_iterations, surfaces=True)[0]
+        return pred, p
+
+    def _infer(self, xs, f, frame, sample_s: float, first: bool, surfaces: bool = False
+               ) -> _Pass:
         """The net on the sampled cloud ``xs`` (input frame) read in ``frame`` = (up axis, R,
-        pivot): (FramePrediction in the input frame, this frame's features, IK residual m).
-        ``sample_s``: the seconds ``sample_points`` took (counted in the timings);
-        ``surfaces``: the mesh and the hand's vertices even without ``with_mesh`` (the up-axis
-        search scores them); ``ik_iterations``: instead of the tracker's."""
+        pivot), up to the votes: the object in the input frame, the votes in the input frame,
+        this frame's features. ``sample_s``: the seconds ``sample_points`` took (counted in
+        the timings); ``surfaces``: the mesh even without ``with_mesh`` (the up-axis search
+        scores it)."""
         from . import orientation as O
         name, R, pivot = frame
         rotated = name != "+z"
@@ -221,8 +230,8 @@ class Tracker:
         c = out.centre[0].numpy().astype(np.float64)
         bounds = (lo + c, hi + c)
         g = grid[0].numpy()
-        with_mesh = self.with_mesh or surfaces
-        verts, faces = extract_mesh(g, bounds) if with_mesh else (np.zeros((0, 3)), np.zeros((0, 3), np.int64))
+        verts, faces = (extract_mesh(g, bounds) if self.with_mesh or surfaces
+                        else (np.zeros((0, 3)), np.zeros((0, 3), np.int64)))
         if rotated:
             verts = O.from_net(verts, R, pivot)
             g, bounds = O.grid_from_net(g, bounds, R, pivot)
@@ -231,10 +240,19 @@ class Tracker:
         if rotated:
             kp = torch.from_numpy(O.from_net(kp[0].numpy().astype(np.float64), R, pivot)
                                   .astype(kp.numpy().dtype))[None]
+        return _Pass(frame, cur, out, g, bounds, verts, faces, kp, t, t_start)
+
+    def _decode(self, p: _Pass, f, iterations: int, surfaces: bool = False):
+        """The hand of a net pass: ``iterations`` of IK on its votes, the contact, and the
+        frame's FramePrediction in the input frame. ``surfaces``: the hand's vertices even
+        without ``with_mesh``. Returns (FramePrediction, IK residual m)."""
+        from . import orientation as O
+        name, R, pivot = p.frame
+        rotated = name != "+z"
+        start = time.perf_counter()
         init = self._pose if self.warm_start else None
-        res, hv = HandDecoder.pose(self.hand, kp,
-                                   self.ik_iterations if ik_iterations is None else ik_iterations,
-                                   with_mesh=with_mesh, init=init)
+        res, hv = HandDecoder.pose(self.hand, p.kp, iterations,
+                                   with_mesh=self.with_mesh or surfaces, init=init)
         if f is not None and "contact" not in self.ablate:
             from .contact import active_taxels
             contact = active_taxels(f, self.cfg.contact_threshold)[0].numpy()
@@ -244,22 +262,47 @@ class Tracker:
                                     with_mesh=False).taxels
             if rotated:
                 tax = torch.from_numpy(O.to_net(tax[0].numpy().astype(np.float64), R, pivot))[None]
+            out = p.out
             contact = (self.net.contact(tax.to(out.fused) - out.centre[:, None], out.fused,
-                                        cur.points - out.centre[:, None])[0] > 0).numpy()
-        lap("hand")
-        t["total"] = time.perf_counter() - t_start
-        flow = out.flow.flow[0].numpy()
+                                        p.cur.points - out.centre[:, None])[0] > 0).numpy()
+        t = dict(p.t, hand=time.perf_counter() - start)
+        t["total"] = time.perf_counter() - p.t_start
+        flow = p.out.flow.flow[0].numpy()
         if rotated:
             flow = (flow.astype(np.float64) @ R).astype(flow.dtype)
-        pred = FramePrediction(g, bounds, verts, faces, kp[0].numpy(), res.pose[0].numpy(),
-                               res.trans[0].numpy(), None if hv is None else hv[0].numpy(),
-                               contact, flow, {k: 1e3 * v for k, v in t.items()}, name)
-        return pred, cur, float(res.error[0])
+        pred = FramePrediction(p.grid, p.bounds, p.verts, p.faces, p.kp[0].numpy(),
+                               res.pose[0].numpy(), res.trans[0].numpy(),
+                               None if hv is None else hv[0].numpy(), contact, flow,
+                               {k: 1e3 * v for k, v in t.items()}, name)
+        return pred, float(res.error[0])
 
     def predict_sequence(self, frames) -> list[FramePrediction]:
         """Offline: reset, then ``step`` over (points, forces) pairs (not batched yet)."""
         self.reset()
         return [self.step(p, f) for p, f in frames]
+
+
+@dataclass
+class _Pass:
+    """One pass of the net on a frame read in one up axis, before the hand's IK
+    (``Tracker._infer``): in the input frame except ``cur`` and ``out``, the net's own."""
+
+    frame: tuple
+    """(up axis, R, pivot)."""
+    cur: object
+    """This frame's backbone features (the next frame's flow matches against them)."""
+    out: object
+    """The net's outputs."""
+    grid: np.ndarray
+    bounds: tuple
+    verts: np.ndarray
+    faces: np.ndarray
+    kp: torch.Tensor
+    """(1, 21, 3) the votes."""
+    t: dict
+    """Seconds per stage so far."""
+    t_start: float
+    """perf_counter at the frame's start (its sampling included)."""
 
 
 def load(path=None, **kw) -> Tracker:

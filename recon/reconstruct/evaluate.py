@@ -35,7 +35,7 @@ def evaluate(data, config: ReconstructConfig | None = None, split: str | None = 
     from recon.eval_refine import detect_convention, load_gt_sequence
     from recon.force_hand import HotHandForward
     from recon.net.data import split_sequences
-    from recon.net.evaluate import by_category, sequence_key
+    from recon.net.evaluate import by_category, empty_row, pool, sequence_key, summary
     from sessions.hot_io import import_hot
     from sessions.reconstruction import open_reconstruction
 
@@ -59,7 +59,7 @@ def evaluate(data, config: ReconstructConfig | None = None, split: str | None = 
             gj, gv = h.posed(seq.pose, seq.trans)
             meshes = [M.MeshQuery(v, seq.faces) for v in seq.obj_vertices]
             sess = import_hot(p, tmp / f"s{k:04d}.h5")
-            seq_row = rows[sequence_key(rows, seq.name, p)] = {s: _empty() for s in STAGES}
+            seq_row = rows[sequence_key(rows, seq.name, p)] = {s: empty_row() for s in STAGES}
             for mode in ("tactile", "fixed"):
                 if progress:
                     progress(seq.name, mode)
@@ -80,7 +80,6 @@ def evaluate(data, config: ReconstructConfig | None = None, split: str | None = 
                         row["mpjpe"] += list(hm.per_frame_mpjpe_mm)
                         row["pd"] += list(hm.per_frame_pd_mm)
                         row["ciou"] += [x for x in hm.per_frame_ciou_pct if np.isfinite(x)]
-                        row["n"] += r.frames
                     if mode == "tactile":
                         ms["net"] += list(d["net_ms"])
                         ms["write"] += list(d["write_ms"])
@@ -93,11 +92,11 @@ def evaluate(data, config: ReconstructConfig | None = None, split: str | None = 
                                 cds.append(M.chamfer_mm(pm, meshes[j]))
                             else:
                                 ious.append(0.0)
-                        for s in STAGES:      # one object for every stage
+                        for s in STAGES:      # one object (and one IoU per frame) for every stage
                             seq_row[s]["iou"] += ious
                             seq_row[s]["cd"] += cds
                     ms[f"refine_{mode}"] += list(d["refine_ms"])
-    out = {s: _summary(_pool([c[s] for c in rows.values()])) for s in STAGES}
+    out = {s: summary(pool([c[s] for c in rows.values()])) for s in STAGES}
     m = lambda v: float(np.mean(v)) if len(v) else float("nan")   # noqa: E731
     out["ms_per_frame"] = {k: m(v) for k, v in ms.items()}
     out["ms_per_frame"]["total_tactile"] = (out["ms_per_frame"]["net"] +
@@ -105,28 +104,9 @@ def evaluate(data, config: ReconstructConfig | None = None, split: str | None = 
                                            out["ms_per_frame"]["write"])
     out["frames"] = int(out["net"]["frames"])
     out["sequences"] = names
-    out["per_category"] = {c: {s: _summary(_pool([r[s] for r in rs])) for s in STAGES}
+    out["per_category"] = {c: {s: summary(pool([r[s] for r in rs])) for s in STAGES}
                            for c, rs in by_category(rows).items()}
-    out["per_sequence"] = {n: {s: _summary(r[s]) for s in STAGES} for n, r in rows.items()}
+    out["per_sequence"] = {n: {s: summary(r[s]) for s in STAGES} for n, r in rows.items()}
     out["config"] = cfg.to_dict()
     out["model_sha256"] = model.info.get("sha256")
     return out
-
-
-def _empty() -> dict:
-    return {"iou": [], "cd": [], "mpjpe": [], "pd": [], "ciou": [], "n": 0}
-
-
-def _pool(rs: list[dict]) -> dict:
-    out = _empty()
-    for r in rs:
-        for k in ("iou", "cd", "mpjpe", "pd", "ciou"):
-            out[k] += r[k]
-        out["n"] += r["n"]
-    return out
-
-
-def _summary(r: dict) -> dict:
-    m = lambda v: float(np.mean(v)) if len(v) else float("nan")   # noqa: E731
-    return {"iou_pct": m(r["iou"]), "cd_mm": m(r["cd"]), "mpjpe_mm": m(r["mpjpe"]),
-            "pd_mm": m(r["pd"]), "ciou_pct": m(r["ciou"]), "frames": int(r["n"])}
