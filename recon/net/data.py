@@ -181,7 +181,7 @@ class HotPairs:
         from .contact import LC_M
         s = self.seqs[i]
         rng = np.random.default_rng([self.sample.seed, 7919, i, t])
-        pts = np.asarray(self.views[i][t].pointcloud()["points"], dtype=np.float64) * s.scale + s.centre
+        pts = s.metres(self.views[i][t].pointcloud()["points"])
         pts = pts[np.isfinite(pts).all(1)]
         if len(pts) == 0:
             raise HotFormatError(f"{s.name} frame {t}: empty point cloud")
