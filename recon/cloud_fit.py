@@ -38,7 +38,7 @@ class CloudFitConfig:
     the second half of the iterations)."""
     scale_m: float = 0.01
     """Geman-McClure scale: residuals beyond it count less and less."""
-    object_margin_m: float = 0.004
+    object_margin_m: float = 0.008
     """Points inside the predicted object or within this of its surface are the object's."""
     prior_weight: float = 1e-3
     """Per rad^2 of finger-angle change from the start."""
@@ -50,11 +50,15 @@ class CloudFitConfig:
     """Cloud points used per frame (a fixed-seed random subset of larger clouds)."""
     vertex_stride: int = 4
     """Every this many hand vertices stand for the surface (cost ~ vertices / stride)."""
+    min_points: int = 200
+    """A frame with fewer hand points than this (of the ``max_points`` subset) within
+    ``gate_m`` of the starting hand keeps the starting hand: the camera barely sees the hand
+    there, and what lies near it is mostly object the predicted mesh missed."""
 
     def __post_init__(self) -> None:
-        for name in ("iterations", "refresh", "max_points", "vertex_stride"):
+        for name in ("iterations", "refresh", "max_points", "vertex_stride", "min_points"):
             v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < (0 if name == "iterations" else 1):
+            if not isinstance(v, int) or isinstance(v, bool) or v < (0 if name in ("iterations", "min_points") else 1):
                 raise ValueError(f"cloud fit {name} must be a positive integer, got {v!r}")
         for name in ("lr", "gate_m", "scale_m"):
             if not 0 < getattr(self, name) < float("inf"):
@@ -134,14 +138,20 @@ def fit_to_cloud(hand, pose0, trans0, clouds, objects=None,
     energy = np.zeros(B)
     if not cfg.enabled or cfg.iterations == 0 or B == 0:
         return CloudFitResult(pose, trans, counted, energy, 0.0)
-    pts = []
+    kin = hand.numpy_points()
+    basis = hand.numpy_vertex_basis(cfg.vertex_stride)
+    v0, _ = kin.points(pose, trans, basis)
+    pts, keep = [], np.zeros(B, bool)
     for b in range(B):
         p = subsample(clouds[b], cfg.max_points)
         if objects is not None and objects[b] is not None:
             p = hand_points(p, objects[b][0], objects[b][1], cfg.object_margin_m)
+        # the pool: points near the starting hand only, so that the hand cannot walk onto
+        # surfaces (object the predicted mesh missed) it did not start near
+        if len(p):
+            p = p[cKDTree(v0[b]).query(p, distance_upper_bound=cfg.gate_m)[0] < np.inf]
+        keep[b] = len(p) < cfg.min_points
         pts.append(p)
-    kin = hand.numpy_points()
-    basis = hand.numpy_vertex_basis(cfg.vertex_stride)
     frames, lo, hi = hand.numpy_limits()
     opt_p, opt_t = _Adam(pose, cfg.lr), _Adam(trans, cfg.lr)
     sel: list = [None] * B
@@ -166,5 +176,6 @@ def fit_to_cloud(hand, pose0, trans0, clouds, objects=None,
         gp[:, 3:] += 2.0 * cfg.prior_weight * (pose[:, 3:] - pose0[:, 3:])
         pose = opt_p.step(pose, gp)
         trans = opt_t.step(trans, gt)
+    pose[keep], trans[keep], counted[keep], energy[keep] = pose0[keep], trans0[keep], 0, 0.0
     ms = 1e3 * (time.perf_counter() - t0) / B
     return CloudFitResult(pose, trans, counted, energy, ms)

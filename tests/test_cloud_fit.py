@@ -1,6 +1,7 @@
 """recon.cloud_fit: the data term's gradient, the object's points left out, a perturbed hand
-pulled back onto a cloud of its own surface, the settings' validation, and the cloud fit as
-the reconstruction's first refinement step."""
+pulled back onto a cloud of its own surface, points far from the starting hand never counting,
+a barely seen hand kept as it started, the settings' validation, and the cloud fit as the
+reconstruction's first refinement step."""
 from __future__ import annotations
 
 import numpy as np
@@ -87,9 +88,53 @@ def test_a_perturbed_hand_is_pulled_back_onto_a_cloud_of_its_surface(hand):
     assert np.array_equal(off.pose, p0) and np.array_equal(off.trans, t0)
 
 
+def _offset_hand(hand, seed=5):
+    """A true hand, its skin as a cloud (1 mm noise) and a start 12 mm off along +x."""
+    rng = np.random.default_rng(seed)
+    pose = _pose(rng)[None]
+    trans = np.array([[0.0, 0.0, 0.4]])
+    _, v = hand.posed(pose, trans)
+    skin = v[0] + rng.normal(0, 0.001, v[0].shape)
+    return pose, trans, skin, trans + [0.012, 0.0, 0.0]
+
+
+def test_points_beyond_the_gate_of_the_starting_hand_never_count(hand):
+    """Points 31 - 40 mm from the starting hand lie on the side the fit moves it towards: once
+    the hand has moved they would be within the gate, but the pool is fixed at the start, so
+    the fit equals the fit without them (every point kept: max_points above the cloud's size)."""
+    pose, trans, skin, t0 = _offset_hand(hand)
+    _, v0 = hand.posed(pose, t0)
+    from scipy.spatial import cKDTree
+    rng = np.random.default_rng(6)
+    side = v0[0][np.argsort(v0[0][:, 0])[:200]]                 # the start's -x side
+    far = side + [-0.036, 0.0, 0.0] + rng.normal(0, 0.002, side.shape)
+    d = cKDTree(v0[0]).query(far)[0]
+    far = far[(d > 0.031) & (d < 0.04)]
+    assert len(far) > 50
+    cfg = CloudFitConfig(iterations=40, max_points=10_000)
+    with_far = fit_to_cloud(hand, pose, t0, [np.concatenate([skin, far])], None, cfg)
+    without = fit_to_cloud(hand, pose, t0, [skin], None, cfg)
+    assert np.array_equal(with_far.pose, without.pose) and np.array_equal(with_far.trans, without.trans)
+    assert with_far.points[0] == without.points[0] > 0
+    # and the fit does move the hand towards them (so they would have come within the gate)
+    assert without.trans[0, 0] < t0[0, 0] - 0.006
+
+
+def test_a_hand_the_camera_barely_sees_keeps_its_start(hand):
+    """Fewer than min_points hand points near the start (the object hides the hand; what lies
+    near it is the object's, which the predicted mesh missed): the start is returned."""
+    pose, trans, skin, t0 = _offset_hand(hand)
+    few = skin[np.random.default_rng(7).choice(len(skin), 150, replace=False)]
+    kept = fit_to_cloud(hand, pose, t0, [few], None, CloudFitConfig(iterations=20))
+    assert np.array_equal(kept.pose, pose) and np.array_equal(kept.trans, t0) and kept.points[0] == 0
+    fitted = fit_to_cloud(hand, pose, t0, [few], None, CloudFitConfig(iterations=20, min_points=100))
+    assert not np.array_equal(fitted.trans, t0) and fitted.points[0] > 0
+
+
 def test_settings_are_validated():
     for bad in ({"iterations": -1}, {"gate_m": 0.0}, {"scale_m": float("inf")},
-                {"prior_weight": -1.0}, {"vertex_stride": 0}, {"max_points": 1.5}):
+                {"prior_weight": -1.0}, {"vertex_stride": 0}, {"max_points": 1.5},
+                {"min_points": -1}):
         with pytest.raises(ValueError, match="cloud fit"):
             CloudFitConfig(**bad)
     from recon.reconstruct import ReconstructConfig
