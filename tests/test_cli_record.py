@@ -222,11 +222,17 @@ def test_demo_runs(tmp_path):
     assert "sound" in r.stdout and "camera" in r.stdout
     with Session(tmp_path / "demo.h5") as s:
         assert s.camera.kind == "points" and len(s.camera) > 20 and len(s.glove) > 40
+        # the first 4 camera frames that have a glove frame within the pairing window (on a
+        # loaded machine the glove may start after the first camera frame: that one is skipped)
+        from recon.reconstruct import ReconstructConfig
+        ci = s.pair_indices(ReconstructConfig().max_skew_ms)[0]
+        paired = int(np.isin(ci, np.arange(4)).sum())
+    assert paired >= 1
     if SHIPPED.exists():       # the demo ends with a reconstruction of what it recorded
         from sessions.reconstruction import open_reconstruction
 
         with open_reconstruction(tmp_path / "demo.recon.h5") as rec:
-            assert rec.frames == 4 and rec.status == "complete"
+            assert rec.frames == paired and rec.status == "complete"
             assert rec.hand(0).vertices.shape[1] == 3
     else:
         assert "reconstruction skipped" in r.stdout
