@@ -204,6 +204,12 @@ def test_config_is_checked():
             ReconstructConfig(**bad)
     c = ReconstructConfig(frames=(2, None), force_opt={"iterations": 3})
     assert ReconstructConfig.from_dict(c.to_dict()) == c
+    # the pipeline's own overrides stay under the user's, and the stored config says them all
+    from recon.reconstruct.config import PIPELINE_FORCE_OPT
+    assert c.force_opt == {**PIPELINE_FORCE_OPT, "iterations": 3}
+    assert c.force_opt_config().w_o == PIPELINE_FORCE_OPT["w_o"]
+    assert ReconstructConfig(force_opt={"w_o": 0.5}).force_opt_config().w_o == 0.5
+    assert ReconstructConfig().force_opt_config().iterations == 100
     import json
     assert ReconstructConfig.from_dict(json.loads(json.dumps(c.to_dict()))).same_run(c)
 

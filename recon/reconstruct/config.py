@@ -6,6 +6,13 @@ from dataclasses import asdict, dataclass, field, fields
 
 REFINE_MODES = ("tactile", "fixed", "off")
 
+PIPELINE_FORCE_OPT = {"w_o": 0.1}
+"""The reconstruction's own overrides of ForceOptConfig's defaults (which were tuned for the
+realistic protocol's start, docs/force-optimisation.md): here the optimisation starts from the
+network's hand after the cloud fit, and a 10x stronger L_o (w_o 0.1) kept it from undoing the
+fit (chosen on development data: docs/force-optimisation.md, "The prior after the cloud fit").
+``ReconstructConfig.force_opt`` is merged on top of these."""
+
 
 def _box(v, name: str) -> tuple:
     try:
@@ -64,7 +71,8 @@ class ReconstructConfig:
     """A frame with fewer points after the crop stops the session with a one-line reason (the
     frames before it are kept)."""
     force_opt: dict = field(default_factory=dict)
-    """Overrides of recon.force_opt.ForceOptConfig (its ``mode`` comes from ``refine``)."""
+    """Overrides of recon.force_opt.ForceOptConfig (its ``mode`` comes from ``refine``), merged
+    on top of ``PIPELINE_FORCE_OPT`` on construction (so the stored config says them all)."""
     cloud_fit: dict = field(default_factory=dict)
     """Overrides of recon.cloud_fit.CloudFitConfig: the hand fitted to the frame's cloud, the
     refinement's first step (``{"enabled": False}``: the force-aware optimisation alone)."""
@@ -109,7 +117,7 @@ class ReconstructConfig:
             self.hot_normalisation = (c, s)
         if int(self.min_points) < 1:
             raise ValueError("min_points must be >= 1")
-        self.force_opt = dict(self.force_opt or {})
+        self.force_opt = {**PIPELINE_FORCE_OPT, **dict(self.force_opt or {})}
         if "mode" in self.force_opt:
             raise ValueError("force_opt must not set 'mode' (use refine)")
         self.force_opt_config()       # unknown or bad overrides fail here, not mid-run
