@@ -1,10 +1,13 @@
 """Fitting the hand to the depth cloud: the first step of our refinement, before the force-aware
 optimisation (not in the paper, whose optimisation sees only the object and the forces).
 
-The network's hand is tens of millimetres off (docs/network.md), while the camera sees most of
-the hand. Each frame's cloud points that lie near the hand (within ``gate_m``, halved for the
-second half of the iterations) and off the predicted object (``object_margin_m`` outside its
-surface) pull their nearest hand vertex:
+The network's hand is tens of millimetres off (docs/network.md), while the camera usually sees
+most of the hand. A frame's pool is its cloud points off the predicted object (more than
+``object_margin_m`` outside its surface) and within ``gate_m`` of the starting hand; a frame
+whose pool has fewer than ``min_points`` keeps the starting hand (the object hides the hand, and
+what lies near it is mostly object the predicted mesh missed). The pool's points within
+``gate_m`` of the current hand (halved for the second half of the iterations) pull their
+nearest hand vertex:
 
     E = mean_i rho(|p_i - v_nn(i)|^2) + prior_weight |theta_f - theta_f0|^2 + limit_weight L_r
 

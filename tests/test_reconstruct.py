@@ -209,7 +209,8 @@ def test_config_is_checked():
     assert c.force_opt == {**PIPELINE_FORCE_OPT, "iterations": 3}
     assert c.force_opt_config().w_o == PIPELINE_FORCE_OPT["w_o"]
     assert ReconstructConfig(force_opt={"w_o": 0.5}).force_opt_config().w_o == 0.5
-    assert ReconstructConfig().force_opt_config().iterations == 100
+    from recon.force_opt import ForceOptConfig
+    assert ReconstructConfig().force_opt_config().iterations == ForceOptConfig().iterations
     import json
     assert ReconstructConfig.from_dict(json.loads(json.dumps(c.to_dict()))).same_run(c)
 
