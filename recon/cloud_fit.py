@@ -122,6 +122,11 @@ class CloudFitResult:
     ms_per_frame: float
 
 
+def _gate(cfg: CloudFitConfig, it: int) -> float:
+    """The nearest-vertex gate at iteration ``it``: ``gate_m``, halved for the second half."""
+    return cfg.gate_m if it < cfg.iterations // 2 else cfg.gate_m / 2
+
+
 def fit_to_cloud(hand, pose0, trans0, clouds, objects=None,
                  config: CloudFitConfig | None = None) -> CloudFitResult:
     """Fit B hands to their frames' clouds. ``hand``: a ``recon.force_hand.HotHandForward``;
@@ -143,25 +148,33 @@ def fit_to_cloud(hand, pose0, trans0, clouds, objects=None,
         return CloudFitResult(pose, trans, counted, energy, 0.0)
     kin = hand.numpy_points()
     basis = hand.numpy_vertex_basis(cfg.vertex_stride)
-    v0, _ = kin.points(pose, trans, basis)
-    pts, keep = [], np.zeros(B, bool)
+    v, state = kin.points(pose, trans, basis)
+    gate0 = _gate(cfg, 0)
+    pts, sel, keep = [], [], np.zeros(B, bool)
     for b in range(B):
         p = subsample(clouds[b], cfg.max_points)
         if objects is not None and objects[b] is not None:
             p = hand_points(p, objects[b][0], objects[b][1], cfg.object_margin_m)
         # the pool: points near the starting hand only, so that the hand cannot walk onto
-        # surfaces (object the predicted mesh missed) it did not start near
-        if len(p):
-            p = p[cKDTree(v0[b]).query(p, distance_upper_bound=cfg.gate_m)[0] < np.inf]
+        # surfaces (object the predicted mesh missed) it did not start near; its nearest
+        # vertices are the first iteration's
+        d, nn = (cKDTree(v[b]).query(p, distance_upper_bound=cfg.gate_m) if len(p)
+                 else (np.zeros(0), np.zeros(0, int)))
+        near = np.isfinite(d)
+        p, d, nn = p[near], d[near], nn[near]
         keep[b] = len(p) < cfg.min_points
+        if keep[b]:                # not fitted: no point counts, the start is returned
+            p, d, nn = p[:0], d[:0], nn[:0]
+        first = d < gate0 if gate0 < cfg.gate_m else np.ones(len(p), bool)
         pts.append(p)
+        sel.append((p[first], nn[first]))
     frames, lo, hi = hand.numpy_limits()
     opt_p, opt_t = _Adam(pose, cfg.lr), _Adam(trans, cfg.lr)
-    sel: list = [None] * B
     for it in range(cfg.iterations):
-        v, state = kin.points(pose, trans, basis)
-        if it % cfg.refresh == 0:
-            gate = cfg.gate_m if it < cfg.iterations // 2 else cfg.gate_m / 2
+        if it:
+            v, state = kin.points(pose, trans, basis)
+        if it and it % cfg.refresh == 0:
+            gate = _gate(cfg, it)
             for b in range(B):
                 if len(pts[b]) == 0:
                     sel[b] = (pts[b], np.zeros(0, int))
@@ -179,6 +192,6 @@ def fit_to_cloud(hand, pose0, trans0, clouds, objects=None,
         gp[:, 3:] += 2.0 * cfg.prior_weight * (pose[:, 3:] - pose0[:, 3:])
         pose = opt_p.step(pose, gp)
         trans = opt_t.step(trans, gt)
-    pose[keep], trans[keep], counted[keep], energy[keep] = pose0[keep], trans0[keep], 0, 0.0
+    pose[keep], trans[keep] = pose0[keep], trans0[keep]
     ms = 1e3 * (time.perf_counter() - t0) / B
     return CloudFitResult(pose, trans, counted, energy, ms)
