@@ -90,7 +90,7 @@ class ExtrinsicsJob:
                 raise ExtrinsicsError("--from-file writes no extrinsics file: drop --out")
             return
         if self.out is not None:
-            check_writable(self.out)
+            check_writable(self.out, inputs=(self.image, self.points, self.write))
         if isinstance(self.board, str) and (self.method != "plane" or self.image):
             self.board = BoardSpec.parse(self.board)
         if self.image:

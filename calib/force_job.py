@@ -78,14 +78,18 @@ class ForceJob:
             if not self.glove:
                 raise FitError("give --glove PORT (or --from-files REC.npz)")
             if not self.loads:
-                raise FitError("give the loads to apply: --loads 0.5,1,2,5")
+                raise FitError("give the loads to apply: --loads 0.1,0.5,2,8,25")
             if any(not (x > 0) or x == float("inf") for x in self.loads):
                 raise FitError("--loads must all be finite and > 0 (the rest step is added first)")
             self.seconds = check_positive(self.seconds, "--seconds")
             self.settle_s = check_positive(self.settle_s, "--settle", strict=False)
         for path in (self.out, self.save_recording):
             if path is not None:
-                check_writable(path)
+                check_writable(path, inputs=self.from_files)
+        if not self.from_files and len(set(self.loads)) < self.fit.min_levels:
+            # before any step is recorded, not after the operator went through them all
+            raise FitError(f"--loads: the force fit needs at least {self.fit.min_levels} "
+                           f"distinct loads, got {len(set(self.loads))}")
         self.base = resolve_base(self.base)
 
     @property

@@ -9,12 +9,14 @@ import os
 from pathlib import Path
 
 from drivers.errors import CalibrationError
+from drivers.fileio import replace_refusal
 from drivers.glove_convert import GloveCalibration, default_calibration
 
 
-def check_writable(path: str | os.PathLike, what: str = "") -> None:
-    """Refuse (one line) an output path whose directory is missing or that is a directory,
-    before any device is opened."""
+def check_writable(path: str | os.PathLike, what: str = "", inputs=()) -> None:
+    """Refuse (one line) an output path whose directory is missing, that is a directory, that
+    is one of the job's ``inputs`` or an existing recording or result (HDF5;
+    ``drivers.fileio.replace_refusal``), before any device is opened."""
     p = os.fspath(path)
     d = os.path.dirname(os.path.abspath(p))
     label = f"{what} " if what else ""
@@ -22,6 +24,9 @@ def check_writable(path: str | os.PathLike, what: str = "") -> None:
         raise CalibrationError(f"cannot write {label}{p}: directory {d} does not exist")
     if os.path.isdir(p):
         raise CalibrationError(f"cannot write {label}{p}: it is a directory")
+    why = replace_refusal(p, inputs)
+    if why:
+        raise CalibrationError(f"cannot write {label}{why}")
 
 
 def resolve_base(base: GloveCalibration | str | os.PathLike | None) -> GloveCalibration:

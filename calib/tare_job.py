@@ -14,6 +14,7 @@ from typing import Callable
 
 import numpy as np
 
+from drivers.fileio import atomic_write
 from drivers.glove_convert import GloveCalibration
 from drivers.glove_layout import GloveLayout, default_layout
 
@@ -68,7 +69,10 @@ class TareJob:
                 raise TareError(f"--from {self.recording}: no such file")
         for path in (self.out, self.save_frames):
             if path is not None:
-                check_writable(path)
+                check_writable(path, inputs=(self.recording,))
+        if self.out is not None and self.save_frames is not None and \
+                os.path.abspath(self.out) == os.path.abspath(self.save_frames):
+            raise TareError(f"--out and --save-frames are both {self.out}: name two files")
         self.base = resolve_base(self.base)
 
     @property
@@ -121,8 +125,8 @@ def run_tare(job: TareJob, glove=None, frames: np.ndarray | None = None,
     if frames is None:
         if job.recording:
             if not job.reads_frames_file:
-                raise TareError(f"--from {job.recording}: not a frames file ({FRAMES_SUFFIX}); "
-                                "sessions are read by sessions.calibrate.run_tare")
+                raise TareError(f"--from {job.recording}: neither a frames file ({FRAMES_SUFFIX}) "
+                                f"nor a session (.h5)")
             frames = read_frames_file(job.recording)
         elif glove is not None:
             frames = collect_frames(glove, job.seconds, progress, cancelled)
@@ -139,7 +143,7 @@ def run_tare(job: TareJob, glove=None, frames: np.ndarray | None = None,
     if job.drift:
         enable_drift(calib, job.drift_config)
     if job.save_frames:
-        np.savez_compressed(job.save_frames, raw=frames, load=np.array(0.0))
+        atomic_write(job.save_frames, lambda f: np.savez_compressed(f, raw=frames, load=np.array(0.0)))
     if job.out:
         calib.save(job.out)
     return TareOutcome(res, calib, frames)

@@ -66,11 +66,41 @@ def _new_file_mode(path: Path) -> int:
         return 0o666 & ~_umask()
 
 
+def replace_refusal(path: str | Path, inputs=()) -> str | None:
+    """Why writing a file at ``path`` would destroy data, or None when it would not: ``path`` is
+    one of ``inputs`` (the files the command reads), or an existing HDF5 file (a recording or a
+    reconstruction: nothing is written over one of those by a plain file write). Any other
+    existing file may be replaced (re-running a calibration rewrites its file)."""
+    p = Path(path)
+    if not p.is_file():
+        return None
+    for q in inputs:
+        if isinstance(q, (str, os.PathLike)) and Path(q).exists():
+            try:
+                if os.path.samefile(p, q):
+                    return f"{p} is also an input of this command; write the output elsewhere"
+            except OSError:
+                pass
+    try:
+        with open(p, "rb") as f:
+            head = f.read(len(HDF5_MAGIC))
+    except OSError:
+        return None
+    if head == HDF5_MAGIC:
+        return (f"{p} is an existing HDF5 file (a recording or a reconstruction); refusing to "
+                f"write over it: choose another file name")
+    return None
+
+
 def atomic_write(path: str | Path, write: Callable[[BinaryIO], None]) -> None:
     """Write ``path`` atomically: ``write(f)`` fills a binary temporary file in the same
     directory, which then replaces ``path``. On any failure the target is untouched and the
-    temporary file removed; the exception propagates."""
+    temporary file removed; the exception propagates. An existing HDF5 file at ``path`` (a
+    recording or a result) is never replaced: FileExistsError (``replace_refusal``)."""
     p = Path(path)
+    why = replace_refusal(p)
+    if why:
+        raise FileExistsError(why)
     fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent or ".")
     try:
         os.chmod(tmp, _new_file_mode(p))

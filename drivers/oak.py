@@ -393,14 +393,15 @@ def _format_found(found: list[dict]) -> str:
 
 class OakCamera(StreamDevice[DepthFrame]):
     """An OAK stereo camera built from ``config`` (an OakConfig; default settings when None).
-    ``device_id`` overrides the config's; ``dai`` (tests only) replaces the depthai module."""
+    ``device_id`` and other OakConfig fields as keywords override the config's; ``dai`` (tests
+    only) replaces the depthai module."""
 
     kind = "oak"
 
     def __init__(self, config: OakConfig | None = None, *, device_id: str | None = None,
-                 dai=None) -> None:
-        cfg = make_config(OakConfig, config, {} if device_id is None else
-                          {"device_id": str(device_id)})
+                 dai=None, **settings) -> None:
+        cfg = make_config(OakConfig, config, settings if device_id is None else
+                          {**settings, "device_id": str(device_id)})
         super().__init__(cfg.queue_size)
         self.config = cfg
         self._dai = dai

@@ -41,6 +41,16 @@ SESSION_SUFFIX = ".h5"
 
 
 # ---- tare ------------------------------------------------------------------------------------------
+def _is_hdf5(path) -> bool:
+    """A session by its content (e.g. an interrupted recording's ``.h5.partial``)."""
+    from drivers.fileio import HDF5_MAGIC
+    try:
+        with open(path, "rb") as f:
+            return f.read(len(HDF5_MAGIC)) == HDF5_MAGIC
+    except OSError:
+        return False
+
+
 def session_rest_frames(path: str | os.PathLike, start_s: float, seconds: float) -> np.ndarray:
     """Raw glove frames (N, 24, 48) of a session between ``start_s`` and ``start_s + seconds``
     (seconds from its first glove frame, host clock)."""
@@ -49,6 +59,11 @@ def session_rest_frames(path: str | os.PathLike, start_s: float, seconds: float)
         if g is None or not len(g):
             raise TareError(f"{path}: the session has no glove frames")
         t = (np.asarray(g.t_host_ns, dtype=np.int64) - int(g.t_host_ns[0])) / 1e9
+        period = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+        length = float(t[-1]) + period
+        if start_s + seconds > length + 1e-6:     # else the rest window runs into the grasp
+            raise TareError(f"{path}: its glove stream is {length:.2f} s long; --start {start_s:g} "
+                            f"+ --seconds {seconds:g} ask for frames up to {start_s + seconds:g} s")
         sel = np.flatnonzero((t >= start_s) & (t < start_s + seconds))
         if not len(sel):
             raise TareError(f"{path}: no glove frames between {start_s:g} s and "
@@ -61,7 +76,8 @@ def run_tare(job: TareJob, glove=None, progress: Callable[[float], None] | None 
     """The tare procedure for every front end: a session recording is read here, a glove or a
     frames file by ``calib.tare_job.run_tare``."""
     frames = None
-    if job.recording and Path(job.recording).suffix.lower() == SESSION_SUFFIX:
+    if job.recording and (Path(job.recording).suffix.lower() == SESSION_SUFFIX or
+                          _is_hdf5(job.recording)):
         frames = session_rest_frames(job.recording, job.start_s, job.seconds)
     return _tare_frames(job, glove=glove, frames=frames, progress=progress, cancelled=cancelled)
 
@@ -89,7 +105,7 @@ class SyncJob:
         if not Path(self.session).is_file():
             raise SyncError(f"{self.session}: no such session file")
         if self.out is not None:
-            check_writable(self.out)
+            check_writable(self.out, inputs=(self.session, self.extrinsics))
         try:
             check_positive(self.max_lag_s, "--max-lag")
             check_positive(self.contact_m, "--contact-mm")

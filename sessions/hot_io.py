@@ -20,6 +20,8 @@ DepthNNN/FrameNNN``) with every stored array bit-exact, and adds the sequence to
 from __future__ import annotations
 
 import json
+import shutil
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable
 
@@ -157,11 +159,12 @@ def import_hot(seq_dir: str | Path, out: str | Path, fps: float = 30.0, calibrat
             for name, arrays in (("pointcloud", pc), ("points", pts_npz)):
                 skip = ("points", "force") if name == "pointcloud" else ()
                 for k, v in arrays.items():
+                    if k not in key_order[name]:     # the archive's own order, streams included
+                        key_order[name].append(k)
                     if k in skip:
                         continue
                     if k not in stores[name]:
                         stores[name][k] = _KeyStore(groups[name], k, v)
-                        key_order[name].append(k)
                     stores[name][k].add(v, i)
                 for k, st in stores[name].items():
                     if k not in arrays:
@@ -220,7 +223,11 @@ def export_hot(session_path: str | Path, root: str | Path, max_skew_ms: float = 
     ``points`` (point clouds as stored, or depth back-projected to camera-frame metres) and the
     glove ``force``; they have no ground truth.
     """
-    root = Path(root)
+    with _cleaned_on_failure() as claim:
+        return _export_hot(session_path, Path(root), max_skew_ms, progress, claim)
+
+
+def _export_hot(session_path, root: Path, max_skew_ms: float, progress, claim) -> Path:
     with Session(session_path) as s:
         if s.camera is None or s.glove is None:
             raise F.SessionFormatError(f"{session_path}: export to HOT needs both a glove and a camera stream")
@@ -229,20 +236,23 @@ def export_hot(session_path: str | Path, root: str | Path, max_skew_ms: float = 
             hot = f[F.HOT]
             a = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in hot.attrs.items()}
             seq_dir = root / str(a["class_id"]) / str(a["object"]) / str(a["sequence"]) / str(a["view"])
-            _check_empty(seq_dir)
+            claim(seq_dir)
             numbers = hot["frame_number"][:]
             has_pts = hot["has_points_npz"][:]
             order = json.loads(a.get("key_order", "{}"))
             n = len(s.camera)
             for i in range(n):
-                pc = {"points": s.camera.points(i), "force": s.glove.force(i)}
+                streams = {"points": s.camera.points(i), "force": s.glove.force(i)}
                 extra = {name: {} for name in F.HOT_FILES}
                 for name in F.HOT_FILES:
                     for k in order.get(name, list(hot[name].keys())):
-                        v = F.hot_key_value(hot[name][k], i)
+                        v = streams.get(k) if name == "pointcloud" and k in streams else (
+                            F.hot_key_value(hot[name][k], i) if k in hot[name] else None)
                         if v is not None:
                             extra[name][k] = v
-                pc.update(extra["pointcloud"])
+                # files imported before the order included the streams: the streams first
+                pc = {**{k: v for k, v in streams.items() if k not in extra["pointcloud"]},
+                      **extra["pointcloud"]}
                 write_frame(seq_dir / f"Frame{int(numbers[i]):03d}", pc,
                             extra["points"] if has_pts[i] else None)
                 if progress:
@@ -251,7 +261,7 @@ def export_hot(session_path: str | Path, root: str | Path, max_skew_ms: float = 
             return seq_dir
         obj = (s.metadata.get("object") or s.path.stem).replace("-", "_").replace("/", "_")
         seq_dir = root / "live" / obj / "Sequence001" / "Depth001"
-        _check_empty(seq_dir)
+        claim(seq_dir)
         cam, gi, _ = s.pair_indices(max_skew_ms)
         if not len(cam):
             raise F.SessionFormatError(f"{session_path}: no camera frame has a glove frame within "
@@ -264,6 +274,24 @@ def export_hot(session_path: str | Path, root: str | Path, max_skew_ms: float = 
                 progress(1)
         _add_to_split(seq_dir.parent.parent.parent, "test", f"{obj}-Sequence001-Depth001")
         return seq_dir
+
+
+@contextmanager
+def _cleaned_on_failure():
+    """``claim(dir)``: check that ``dir`` is empty and create it; if the export then fails
+    (a full disk, an interrupt), every claimed directory is removed again, so that a retry is
+    not refused by the half-written tree."""
+    claimed: list[Path] = []
+
+    def claim(d: Path) -> None:
+        _check_empty(d)
+        claimed.append(d)
+    try:
+        yield claim
+    except BaseException:
+        for d in claimed:
+            shutil.rmtree(d, ignore_errors=True)
+        raise
 
 
 def _check_empty(d: Path) -> None:
@@ -292,26 +320,36 @@ def export_open3d(session_path: str | Path, out_dir: str | Path,
                   progress: Callable[[int], None] | None = None) -> Path:
     """Depth session -> Open3D RGBD dataset layout:
 
-    ``out/depth/000000.png`` (16-bit, mm), ``out/color/000000.jpg`` (flat grey: format 1.0 stores
-    no colour), ``out/camera_intrinsic.json`` (Open3D PinholeCameraIntrinsic JSON) and
-    ``out/config.json`` for Open3D's reconstruction system (depth_scale 1000).
+    ``out/depth/000000.png`` (16-bit, mm), ``out/color/000000.jpg``, ``out/camera_intrinsic.json``
+    (Open3D PinholeCameraIntrinsic JSON) and ``out/config.json`` for Open3D's reconstruction
+    system (depth_scale 1000). The colour images are the recorded ones when the depth is
+    pixel-for-pixel with them (recorded with ``align_to_color``: the same size and intrinsics),
+    and ICP then uses colour; otherwise (no colour, or colour from another viewpoint, which
+    Open3D's RGBD pairs cannot take) flat grey placeholders, and ICP is point-to-plane. A frame
+    without its colour image gets the grey placeholder too.
     """
+    with _cleaned_on_failure() as claim:
+        return _export_open3d(session_path, Path(out_dir), progress, claim)
+
+
+def _export_open3d(session_path, out: Path, progress, claim) -> Path:
     import cv2
 
-    out = Path(out_dir)
     with Session(session_path) as s:
         if s.camera is None or s.camera.kind != "depth" or not len(s.camera):
             raise F.SessionFormatError(f"{session_path} holds no depth images (Open3D export needs a "
                                        f"depth session)")
         K = s.camera.intrinsics
         for sub in ("depth", "color"):
-            _check_empty(out / sub)
+            claim(out / sub)
         grey = np.full((K.height, K.width, 3), 128, np.uint8)
+        colour = _registered_colour(s.camera)
         for i in range(len(s.camera)):
             d = np.ascontiguousarray(s.camera.depth(i))
             if not cv2.imwrite(str(out / "depth" / f"{i:06d}.png"), d):
                 raise OSError(f"cannot write {out / 'depth'}")
-            cv2.imwrite(str(out / "color" / f"{i:06d}.jpg"), grey)
+            c = s.camera.color(i) if colour else None
+            cv2.imwrite(str(out / "color" / f"{i:06d}.jpg"), grey if c is None else c)
             if progress:
                 progress(1)
         intr = {"width": K.width, "height": K.height,
@@ -322,10 +360,21 @@ def export_open3d(session_path: str | Path, out_dir: str | Path,
                "depth_scale": 1000.0, "max_depth": 3.0, "voxel_size": 0.01,
                "max_depth_diff": 0.07, "preference_loop_closure_odometry": 0.1,
                "preference_loop_closure_registration": 5.0, "tsdf_cubic_size": 3.0,
-               "icp_method": "color", "global_registration": "ransac",
+               "icp_method": "color" if colour else "point_to_plane",
+               "global_registration": "ransac",
                "python_multi_threading": True}
         (out / "config.json").write_text(json.dumps(cfg, indent=1) + "\n")
     return out
+
+
+def _registered_colour(camera) -> bool:
+    """Whether the recorded colour images are pixel-for-pixel with the depth (same size and
+    intrinsics, as with the OAK's ``align_to_color``)."""
+    if not camera.has_color or camera.color_intrinsics is None:
+        return False
+    a, b = camera.intrinsics, camera.color_intrinsics
+    return ((a.width, a.height) == (b.width, b.height) and
+            all(abs(getattr(a, k) - getattr(b, k)) <= 1e-3 for k in ("fx", "fy", "cx", "cy")))
 
 
 def find_all(root: str | Path) -> list[Path]:

@@ -9,9 +9,12 @@ file without problems.
 ``repair(path)`` finishes an interrupted recording: an HDF5 file killed while in SWMR write mode
 keeps a "being written" flag that plain opens refuse, and h5py cannot clear it in place, so repair
 copies every object (raw chunks, attributes; no recompression) into a fresh file
-``<out>.repair-tmp``, trims each stream to its consistent frame count (the commit-marker rule of
-writer.py), marks it ``repaired`` with an event, verifies the copy, renames it to the final name
-and only then deletes the ``.partial``. A file that another process still holds open (a live recording) is refused unless ``force``.
+``<out>.repair-tmp``, trims each stream to its complete frames (``complete_counts``: the
+commit-marker rule of writer.py, minus rows that were allocated but never reached the disk),
+marks it ``repaired`` with an event, fsyncs and verifies the copy (counts, last frames, and a full
+``validate``: it must be sound), renames it to the final name and only then deletes the
+``.partial``; a copy that is not sound is still written (for use) and the ``.partial`` kept. A file that another
+process still holds open (a live recording) is refused unless ``force``.
 """
 from __future__ import annotations
 
@@ -78,6 +81,13 @@ def validate(path: str | Path, quick: bool = False) -> Report:
                 rep.lengths[name] = int(f[name].shape[0])
         try:
             rep.counts = stream_counts(f)
+            unwritten = {}
+            if rep.state == "recording":
+                # Not finalised: rows can be allocated (datasets resized) but not written.
+                complete = complete_counts(f)
+                unwritten = {k: rep.counts[k] - complete[k] for k in complete
+                             if rep.counts.get(k, 0) > complete[k]}
+                rep.counts = complete
         except Exception as e:
             rep.problems.append(f"cannot count frames: {first_line(e)}")
             return rep
@@ -85,10 +95,11 @@ def validate(path: str | Path, quick: bool = False) -> Report:
         for name, st in (("glove", s.glove), ("camera", s.camera)):
             if st is None:
                 continue
+            n = rep.counts.get(name, 0)
             try:
-                _check_stream(rep, name, st, quick)
-                if len(st):
-                    newest = max(newest, int(st.t_host_ns[-1]))
+                _check_stream(rep, name, st, quick, n)
+                if n:
+                    newest = max(newest, int(st.t_host_ns[n - 1]))
             except Exception as e:   # a damaged chunk, a truncated file
                 rep.problems.append(f"{name}: unreadable data ({first_line(e)})")
         if s.glove is not None:
@@ -117,6 +128,11 @@ def validate(path: str | Path, quick: bool = False) -> Report:
                 f"camera frames recoverable" + ("" if rep.live else
                                                 f"; run 'capture validate --repair {p}'"))
             rep.repairable = not rep.live
+            if not rep.live:
+                for name, k in unwritten.items():
+                    rep.warnings.append(
+                        f"{name}: {k} frame(s) allocated but never written (the disk filled or "
+                        f"the recorder died mid-write); repair drops them")
         elif rep.state not in ("closed", "repaired"):
             rep.problems.append(f"unknown state flag {rep.state}")
         else:
@@ -162,14 +178,15 @@ def is_live(path: Path, newest_ns: int = 0) -> bool:
     return bool(newest_ns) and 0 <= time.monotonic_ns() - newest_ns < LIVE_WINDOW_S * 1e9
 
 
-def _check_stream(rep: Report, name: str, st, quick: bool) -> None:
-    n = len(st)
-    t = st.t_host_ns
+def _check_stream(rep: Report, name: str, st, quick: bool, n: int | None = None) -> None:
+    """Checks on the first ``n`` frames (default: all the reader counts)."""
+    n = len(st) if n is None else min(int(n), len(st))
+    t = st.t_host_ns[:n]
     if n >= 2:
         back = int(np.sum(np.diff(t) < 0))
         if back:
             rep.problems.append(f"{name}: {back} host timestamps go backwards")
-        seq = st.seq
+        seq = st.seq[:n]
         dup = int(np.sum(np.diff(seq) <= 0))
         if dup:   # a device re-opened after a loss may count from 0 again
             rep.warnings.append(f"{name}: sequence numbers restart {dup} time(s) (reconnects?)")
@@ -222,16 +239,16 @@ def repair(path: str | Path, out: str | Path | None = None, force: bool = False)
     tmp = dest.with_name(dest.name + ".repair-tmp")
     tmp.unlink(missing_ok=True)
     fixed = None
-    open_path, count_fn = src_path, stream_counts
+    open_path = src_path
     sb = superblock_info(src_path)
     if sb and sb["flags"] & 1 and sb["eof"] > sb["size"]:
-        # A write failed (disk full): work on a fixed copy, keep only plausible frames.
+        # A write failed and the file is shorter than HDF5 expects: work on a fixed copy.
         fixed = _fixed_copy(src_path, sb)
-        open_path, count_fn = fixed, salvage_counts
+        open_path = fixed
     try:
         with Session(open_path) as s:
             src = s.f
-            counts = count_fn(src)
+            counts = complete_counts(src)
             with h5py.File(tmp, "x", libver=F.LIBVER) as dst:
                 for k, v in src.attrs.items():
                     dst.attrs[k] = v
@@ -252,11 +269,18 @@ def repair(path: str | Path, out: str | Path | None = None, force: bool = False)
                 if F.SUMMARY in dst:
                     F.write_summary(dst, final, None)
             last = _fingerprint(s, counts)
+        fsync_path(tmp)             # on disk before the original may go
         with Session(tmp) as chk:   # verify before touching the original
             if stream_counts(chk.f) != counts or _fingerprint(chk) != last:
                 raise F.SessionFormatError(f"repair of {src_path} failed verification; the "
                                            f"original is kept")
+        chk_rep = validate(tmp)     # every frame read once: is the copy sound?
         os.replace(tmp, dest)
+        fsync_path(dest.parent)
+        if not chk_rep.sound:       # a usable copy, and the original kept for another try
+            why = chk_rep.problems[0] if chk_rep.problems else "not sound"
+            raise F.SessionFormatError(f"repaired -> {dest}, but it is not sound ({why}); the "
+                                       f"original {src_path} is kept too")
         if dest != src_path:
             src_path.unlink()
     except BaseException:
@@ -339,10 +363,8 @@ def _fingerprint(s: Session, counts: dict | None = None) -> tuple:
 # ---- files whose last write failed (disk full) -----------------------------------------------
 # HDF5 may have written its superblock (with an end-of-file address for space it allocated)
 # and some metadata, but not the data, before the write failed: the file is shorter than HDF5
-# expects and tail frames may be stale (fill-value zeros). Salvage = fix a copy the way
-# `h5clear -s` and a sparse extension would, then keep per stream the longest prefix of
-# plausible frames (host time > 0 and non-decreasing, sequence increasing, payload not the
-# all-zero fill value).
+# expects. Salvage = fix a copy the way `h5clear -s` and a sparse extension would, then keep the
+# complete frames (``complete_counts``).
 
 def _lookup3(data: bytes, initval: int = 0) -> int:
     """Bob Jenkins' lookup3 hashlittle(), the checksum of HDF5 superblocks v2/v3."""
@@ -417,37 +439,162 @@ def _fixed_copy(path: Path, sb: dict) -> Path:
     return fixed
 
 
-def salvage_counts(f) -> dict:
-    """Frames per stream after a failed write: the plausible prefix (see above)."""
-    counts = stream_counts(f)
+# ---- complete frames of an interrupted file ---------------------------------------------------
+# The writer appends a batch by resizing each per-frame dataset and then writing its rows,
+# ``t_host_ns`` last, and flushes at least every ``flush_interval_s``. Under SWMR a resize (the
+# dataset's extent, metadata) reaches the file at once, while the rows sit in HDF5's chunk cache
+# until the next flush; a process killed, or a flush refused by a full disk, between the two
+# leaves rows that are counted by the extent but were never written: they read as the fill value
+# (0), from a chunk that was never stored or from an older copy of a chunk. What the writer
+# guarantees, and what tells such rows apart:
+# - every row of a chunked dataset that was written lies in a stored chunk (the chunk index);
+#   a stored chunk of a filtered dataset (lzf/gzip output) is never all zero bytes (a hole);
+# - ``t_host_ns`` is a real host time, non-decreasing (time.monotonic_ns(): never 0; imports
+#   count from 0, their ``t0_host_ns`` attribute is 0, so only a 0 after a positive time is fill);
+# - ``glove/t_receive_ns`` and ``camera/color_t_host_ns`` are -1 or a real time, never 0;
+# - ``points_end`` / ``color_end`` never decrease;
+# - a stored colour image starts and ends with its codec's markers (JPEG SOI/EOI, PNG
+#   signature/IEND);
+# - glove raw chunks hold 64 frames: an older copy of the last chunk shows as all-zero rows after
+#   a non-zero frame of that chunk.
+# Sequence numbers and device times are not used: both may restart at 0 (reconnects, replays).
+# The unwritten rows are always the tail (appends only), so a stream keeps the prefix before the
+# first row that breaks a value rule, then drops tail frames whose payload is not stored.
 
-    def prefix(t, seq, payload_zero) -> int:
-        n = len(t)
-        ok = t > 0
-        if n > 1:
-            ok[1:] &= np.diff(t) >= 0
-            ok[1:] &= np.diff(seq) > 0
-        bad = np.flatnonzero(~ok)
-        n = int(bad[0]) if len(bad) else n
-        while n > 0 and payload_zero(n - 1):
+_COLOR_MAGIC = {"jpeg": (b"\xff\xd8", b"\xff\xd9"), "png": (b"\x89PNG\r\n\x1a\n", b"IEND\xaeB`\x82")}
+
+
+def _first(bad: np.ndarray) -> int:
+    i = np.flatnonzero(bad)
+    return int(i[0]) if len(i) else len(bad)
+
+
+def _first_fill_time(t: np.ndarray, zero_start_ok: bool) -> int:
+    """First row of a host-time column that holds the fill value 0 (or len(t))."""
+    bad = t == 0
+    if zero_start_ok and len(t):
+        bad &= np.maximum.accumulate(t) > 0
+    return _first(bad)
+
+
+def _first_decrease(ends: np.ndarray) -> int:
+    if len(ends) < 2:
+        return len(ends)
+    return _first(np.concatenate([[False], np.diff(ends) < 0]))
+
+
+def _chunk_stored(ds, row: int) -> bool:
+    """Is the chunk holding ``row`` of ``ds`` in the file (and, for a filtered dataset, not an
+    all-zero hole)?"""
+    if ds.chunks is None:
+        return True
+    c0 = (int(row) // ds.chunks[0]) * ds.chunks[0]
+    coord = (c0,) + (0,) * (ds.ndim - 1)
+    try:
+        info = ds.id.get_chunk_info_by_coord(coord)
+    except Exception:          # an HDF5 without chunk queries: cannot tell, the read decides
+        return True
+    if info.byte_offset is None or not info.size:
+        return False
+    if ds.compression is not None or ds.shuffle or ds.fletcher32 or ds.scaleoffset is not None:
+        try:
+            raw = ds.id.read_direct_chunk(coord)[1]
+        except Exception:
+            return True
+        if not np.frombuffer(raw, dtype=np.uint8).any():
+            return False
+    return True
+
+
+def _rows_stored(ds, a: int, b: int) -> bool:
+    """Rows a..b-1 of ``ds`` all lie in stored chunks and can be read."""
+    if b <= a:
+        return True
+    step = ds.chunks[0] if ds.chunks is not None else max(1, b - a)
+    for r in range((a // step) * step, b, step):
+        if not _chunk_stored(ds, max(r, a)):
+            return False
+    try:
+        ds[a:b]
+    except Exception:
+        return False
+    return True
+
+
+def _glove_row_ok(f, i: int) -> bool:
+    for name in GLOVE_FRAME_DATASETS:
+        if name in f and not _chunk_stored(f[name], i):
+            return False
+    raw = f[F.G_RAW]
+    try:
+        row = raw[i]
+    except Exception:
+        return False
+    if not row.any() and raw.chunks is not None:
+        c0 = (i // raw.chunks[0]) * raw.chunks[0]
+        if c0 < i and raw[c0:i].any():   # an older copy of this chunk: later rows are fill
+            return False
+    return True
+
+
+def _camera_row_ok(f, i: int) -> bool:
+    for name in CAMERA_FRAME_DATASETS:
+        if name in f and not _chunk_stored(f[name], i):
+            return False
+    if F.C_DEPTH in f and not _rows_stored(f[F.C_DEPTH], i, i + 1):
+        return False
+    if F.C_POINTS in f:
+        ends = f[F.C_POINTS_END]
+        a = int(ends[i - 1]) if i else 0
+        if not _rows_stored(f[F.C_POINTS], a, int(ends[i])):
+            return False
+    if F.C_COLOR in f:
+        ends = f[F.C_COLOR_END]
+        a, b = (int(ends[i - 1]) if i else 0), int(ends[i])
+        if b > a:
+            data = f[F.C_COLOR]
+            if not _rows_stored(data, a, b):
+                return False
+            codec = f[F.CAMERA].attrs.get(F.C_COLOR_CODEC, "jpeg")
+            codec = codec.decode() if isinstance(codec, bytes) else str(codec)
+            head, tail = _COLOR_MAGIC.get(codec, (b"", b""))
+            blob_head = data[a:min(b, a + len(head))].tobytes()
+            blob_tail = data[max(a, b - len(tail)):b].tobytes()
+            if blob_head != head or blob_tail != tail:
+                return False
+    return True
+
+
+def complete_counts(f) -> dict:
+    """Frames per stream of an interrupted file that were completely written (see above): at
+    most ``stream_counts``; rows allocated by a resize but never written are not counted."""
+    counts = stream_counts(f)
+    zero_start_ok = int(f.attrs.get(F.A_T0_HOST, 1)) == 0
+
+    def back(n: int, ok) -> int:
+        while n > 0 and not ok(n - 1):
             n -= 1
         return n
 
     ng = counts["glove"]
     if ng:
-        t, sq = f[F.G_T][:ng], f[F.G_SEQ][:ng]
-        counts["glove"] = prefix(t, sq, lambda i: not f[F.G_RAW][i].any())
+        n = _first_fill_time(f[F.G_T][:ng], zero_start_ok)
+        if F.G_TRECV in f:
+            n = min(n, _first(f[F.G_TRECV][:n] == 0))
+        counts["glove"] = back(n, lambda i: _glove_row_ok(f, i))
     nc = counts["camera"]
     if nc:
-        t, sq = f[F.C_T][:nc], f[F.C_SEQ][:nc]
-        if F.C_DEPTH in f:
-            counts["camera"] = prefix(t, sq, lambda i: not f[F.C_DEPTH][i].any())
-        else:
-            ends = f[F.C_POINTS_END][:nc]
-            good = np.flatnonzero(np.diff(np.concatenate([[0], ends])) < 0)
-            lim = int(good[0]) if len(good) else nc
-            counts["camera"] = min(lim, prefix(t, sq, lambda i: False))
+        n = _first_fill_time(f[F.C_T][:nc], zero_start_ok)
+        if F.C_COLOR_T in f:
+            n = min(n, _first(f[F.C_COLOR_T][:n] == 0))
+        for end_name in (F.C_POINTS_END, F.C_COLOR_END):
+            if end_name in f:
+                n = min(n, _first_decrease(f[end_name][:n]))
+        counts["camera"] = back(n, lambda i: _camera_row_ok(f, i))
     return counts
+
+
+salvage_counts = complete_counts   # its former name
 
 
 def _validate_failed_write(p: Path, rep: Report, sb: dict) -> Report:
@@ -456,7 +603,7 @@ def _validate_failed_write(p: Path, rep: Report, sb: dict) -> Report:
     try:
         fixed = _fixed_copy(p, sb)
         with Session(fixed) as s:
-            rep.counts = salvage_counts(s.f)
+            rep.counts = complete_counts(s.f)
     except Exception as e:
         rep.problems.append(f"{p} is damaged beyond repair ({first_line(e)})")
         return rep

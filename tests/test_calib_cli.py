@@ -145,18 +145,23 @@ def test_force_bad_inputs(tmp_path, capsys):
     assert "no response" in proc.stderr
     junk = tmp_path / "junk.npz"
     np.savez(junk, something=np.zeros(3))
+    import h5py
+    with h5py.File(tmp_path / "rec.h5", "w"):
+        pass
     for args, msg in [
         (["--glove", "emulated", "--loads", "1,x", "--region", "thumb2"], "bad --loads"),
         (["--glove", "emulated", "--loads", "1,-2", "--region", "thumb2"], "> 0"),
-        (["--glove", "emulated", "--loads", "1,2", "--region", "pinky9"], "unknown region"),
+        (["--glove", "emulated", "--loads", "1,2,5", "--region", "pinky9"], "unknown region"),
+        (["--glove", "emulated", "--loads", "1,2,2", "--region", "thumb2"], "at least 3 distinct loads, got 2"),
         (["--from-files", junk, "--region", "thumb2,thumb1"], "at most one --region"),
         (["--glove", "/dev/ttyNOPE9", "--loads", "1,2,5", "--region", "thumb2"], "ttyNOPE9"),
         (["--from-files", tmp_path / "missing.npz"], "cannot read load recording"),
         (["--from-files", junk], "not a load recording"),
+        (["--from-files", tmp_path / "rec.h5"], "is an HDF5 file, not a load recording (.npz)"),
     ]:
         assert_inproc_error(*main_inproc(capsys, "calibrate", "force", *args, "--out", out,
                                          stdin="\n" * 5), msg)
-    assert no_files(tmp_path) == ["junk.npz"]
+    assert no_files(tmp_path) == ["junk.npz", "rec.h5"]
 
 
 # ---- extrinsics ---------------------------------------------------------------------------------

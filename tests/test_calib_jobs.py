@@ -87,12 +87,14 @@ def test_tare_from_frames_file_and_session(tmp_path):
     b = run_tare_any(TareJob(recording=str(s), start_s=0.5, seconds=1.0))
     assert b.result.n_frames == 40
     np.testing.assert_array_equal(b.frames, rest_frames(120, seed=3)[20:60])
-    with pytest.raises(TareError) as e:
-        run_tare_any(TareJob(recording=str(s), start_s=10.0, seconds=1.0))
-    assert "no glove frames between 10 s and 11 s" in one_line(e)
+    for start, seconds in ((10.0, 1.0), (0.0, 100.0), (2.5, 1.0)):   # past the session's end
+        with pytest.raises(TareError) as e:
+            run_tare_any(TareJob(recording=str(s), start_s=start, seconds=seconds))
+        assert "its glove stream is 3.00 s long" in one_line(e), one_line(e)
+    assert run_tare_any(TareJob(recording=str(s), start_s=0.0, seconds=3.0)).result.n_frames == 120
     with pytest.raises(TareError) as e:          # calib alone does not read sessions
         run_tare(TareJob(recording=str(s)))
-    assert "not a frames file" in one_line(e)
+    assert "neither a frames file (.npz) nor a session (.h5)" in one_line(e)
     # a frames file without a rest step
     loaded = tmp_path / "loaded.npz"
     np.savez(loaded, raw=frames, load=np.array(2.0))
@@ -130,6 +132,7 @@ def test_collect_frames_reports_progress_and_cancels():
     ({"glove": "emulated", "loads": (1,), "seconds": 0}, "--seconds"),
     ({"glove": "emulated", "loads": (1,), "settle_s": -1}, "--settle"),
     ({"glove": "emulated", "loads": (1,), "mode": "curve"}, "--mode"),
+    ({"glove": "emulated", "loads": (1, 2, 2)}, "at least 3 distinct loads, got 2"),
     ({"glove": "emulated", "loads": (1,), "out": "/nonexistent/x/c.json"}, "does not exist"),
 ])
 def test_force_job_refuses_bad_settings(kw, msg):
@@ -139,13 +142,14 @@ def test_force_job_refuses_bad_settings(kw, msg):
 
 
 def test_force_plan_rest_first_then_each_load_on_each_region():
-    job = ForceJob(glove="emulated", loads=(0.5, 2), regions=("thumb2", "palm_index"))
+    job = ForceJob(glove="emulated", loads=(0.5, 2, 5), regions=("thumb2", "palm_index"))
     plan = job.plan()
-    assert [(s.region, s.load) for s in plan] == [(None, 0.0), ("thumb2", 0.5), ("thumb2", 2.0),
-                                                  ("palm_index", 0.5), ("palm_index", 2.0)]
+    assert [(s.region, s.load) for s in plan] == [
+        (None, 0.0), ("thumb2", 0.5), ("thumb2", 2.0), ("thumb2", 5.0),
+        ("palm_index", 0.5), ("palm_index", 2.0), ("palm_index", 5.0)]
     assert plan[2].instruction == "place 2 N on thumb2"
-    assert len(ForceJob(glove="emulated", loads=(1,)).plan()) == 1 + N_REGIONS
-    assert job.source == "capture calibrate force --glove emulated --loads 0.5,2"
+    assert len(ForceJob(glove="emulated", loads=(1, 2, 3)).plan()) == 1 + 3 * N_REGIONS
+    assert job.source == "capture calibrate force --glove emulated --loads 0.5,2,5"
 
 
 def test_force_procedure_on_the_bench(tmp_path):
@@ -167,7 +171,7 @@ def test_force_procedure_on_the_bench(tmp_path):
     assert again.calibration.blocks == res.calibration.blocks
     assert again.calibration.source == f"capture calibrate force --from-files {rec}"
     with pytest.raises(CalibrationError) as e:
-        run_force(ForceJob(glove="emulated", loads=(1,)))          # live, but nobody to ask
+        run_force(ForceJob(glove="emulated", loads=(1, 2, 3)))     # live, but nobody to ask
     assert "operator" in one_line(e)
 
 

@@ -96,6 +96,9 @@ def test_devices_take_their_config_or_its_fields_as_keywords(tmp_path):
     oak = OakCamera(OakConfig(fps=15), device_id="ABC")
     assert oak.config.fps == 15 and oak.config.device_id == "ABC" and oak.device_id == "ABC"
     assert OakCamera(device_id="ABC").config == OakConfig(device_id="ABC")
+    assert OakCamera(fps=15, device_id="ABC").config == OakConfig(fps=15, device_id="ABC")
+    with pytest.raises(TypeError, match="no setting fpz"):
+        OakCamera(fpz=15)
 
     rc = ReplayCameraConfig(source=str(tmp_path), rate_hz=50, loop=True)
     for cls in (HotReplayCamera, ReplayCamera):

@@ -404,6 +404,42 @@ def test_color_frames_recorded_and_read_back(tmp_path):
     assert "colour: 7 frames (jpeg)" in info.stdout, info.stdout
 
 
+class AlignedColorCamera(ScriptedCamera):
+    """Depth aligned to colour (the OAK's align_to_color): colour of the depth's size and
+    intrinsics; frame 2 has none."""
+
+    def _frame(self, i):
+        t = time.monotonic_ns()
+        color = None
+        if i != 2:
+            color = np.zeros((self.intrinsics.height, self.intrinsics.width, 3), np.uint8)
+            color[:, :, 0] = 30 + 20 * i
+            color[:, :, 1] = 90
+            color[:, :, 2] = 210
+        return DepthFrame(self._images[i % self.cycle], self.intrinsics, t, t, i, color=color,
+                          color_intrinsics=self.intrinsics)
+
+
+def test_open3d_export_writes_the_colour_only_when_registered_with_the_depth(tmp_path):
+    import cv2
+    import json as _json
+
+    for name, cam, registered in (
+            ("aligned", AlignedColorCamera(before=5, after=0, fps=100, width=32, height=24, cycle=2), True),
+            ("own-view", ColorCamera(before=5, after=0, fps=100, width=32, height=24, cycle=2), False)):
+        out = tmp_path / f"{name}.h5"
+        _record(out, camera=cam)
+        r = run_capture("export", out, "--open3d", tmp_path / name)
+        assert r.returncode == 0, r.stderr
+        cfg = _json.loads((tmp_path / name / "config.json").read_text())
+        assert cfg["icp_method"] == ("color" if registered else "point_to_plane")
+        for i in range(5):
+            img = cv2.imread(str(tmp_path / name / "color" / f"{i:06d}.jpg"))
+            assert img.shape == (24, 32, 3)            # always the depth's size
+            want = [30 + 20 * i, 90, 210] if registered and i != 2 else [128, 128, 128]
+            assert np.abs(img.astype(int) - want).max() <= 3, (name, i)
+
+
 def test_repair_keeps_colour_frames(tmp_path):
     """An interrupted colour recording (made here by taking the finished file back to the
     'recording' state under its .partial name) repairs with its colour frames."""

@@ -5,6 +5,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from helpers import assert_one_line_error, run_capture
 from helpers.hot_data import make_hot_sequence
@@ -21,7 +22,7 @@ def assert_same_sequence(a: Path, b: Path) -> None:
             if not (fa.path / name).exists():
                 continue
             da, db = load_npz_safe(fa.path / name), load_npz_safe(fb.path / name)
-            assert sorted(da) == sorted(db), (fa.path, name)
+            assert list(da) == list(db), (fa.path, name)        # the same keys, in order
             for k in da:
                 assert da[k].dtype == db[k].dtype and da[k].shape == db[k].shape, (name, k)
                 assert np.array_equal(da[k], db[k]), (fa.path, name, k)
@@ -161,3 +162,29 @@ def test_live_depth_export_uses_the_drivers_back_projection(tmp_path):
             np.testing.assert_allclose(pts[:, 2], depth[i][v, u] / 1000.0, rtol=1e-6)
             np.testing.assert_allclose(pts[:, 0], (u - K.cx) / K.fx * pts[:, 2], rtol=1e-5,
                                        atol=1e-7)
+
+
+def test_a_failed_hot_export_leaves_nothing_behind_and_a_retry_works(tmp_path, monkeypatch):
+    """A full disk (the write itself fails: the lowest layer, replaced here) in the middle of
+    an export removes the half-written sequence, so that the retry is not refused."""
+    import errno
+
+    import sessions.hot_io as H
+    from sessions.hot_io import export_hot, import_hot
+
+    src = make_hot_sequence(tmp_path / "src")
+    sess = import_hot(src, tmp_path / "s.h5")
+    real, calls = H.write_frame, []
+
+    def full_after_two(*a, **k):
+        calls.append(1)
+        if len(calls) > 2:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(*a, **k)
+    monkeypatch.setattr(H, "write_frame", full_after_two)
+    with pytest.raises(OSError, match="No space left"):
+        export_hot(sess, tmp_path / "out")
+    assert not [p for p in (tmp_path / "out").rglob("Frame*")]
+    monkeypatch.setattr(H, "write_frame", real)
+    seq = export_hot(sess, tmp_path / "out")
+    assert_same_sequence(src, seq)
