@@ -93,6 +93,11 @@ def test_rerun_is_a_noop_force_redoes_and_identity_is_checked(session, model, tm
     again = reconstruct_session(session, tmp_path, cfg, model=model)
     assert again.status == "up-to-date" and again.ok and "--force" in again.reason
     assert result_path(session, tmp_path).stat().st_mtime_ns == mtime
+    # a complete result made with other settings is not passed off as this run's
+    other_cfg = reconstruct_session(session, tmp_path, R.fast_config(frames=(0, 1), refine="fixed"),
+                                    model=model)
+    assert other_cfg.status == "skipped" and not other_cfg.ok and "other settings" in other_cfg.reason
+    assert result_path(session, tmp_path).stat().st_mtime_ns == mtime
     redo = reconstruct_session(session, tmp_path, cfg, model=model, force=True)
     assert redo.status == "done" and redo.frames == 1
     # a result file of another recording under this session's result name is never attached
@@ -123,6 +128,35 @@ def test_cancel_then_resume_equals_an_uninterrupted_run(session, model, tactile,
             for refined in (False, True):
                 assert np.allclose(r.hand(i, refined).vertices, t.hand(i, refined).vertices, atol=1e-5)
             assert np.allclose(r.object_mesh(i)[0], t.object_mesh(i)[0], atol=1e-5)
+
+
+def test_a_disk_running_full_stops_cleanly_and_resumes(session, model, tactile, tmp_path,
+                                                         monkeypatch):
+    """Free space below the reserve before a chunk: the run stops with the chunks written so
+    far in a closed, resumable file (HDF5 out of space mid-write would damage it); once there
+    is room, --resume completes it. The disk is the hardware here: only its free-space reading
+    is replaced."""
+    import sessions.writer as W
+
+    real = W.free_bytes
+    calls = []
+
+    def free(path):
+        calls.append(path)
+        return real(path) if len(calls) == 1 else 10 << 20      # full after the first chunk
+    monkeypatch.setattr(W, "free_bytes", free)
+    cfg = R.fast_config(chunk=1)
+    s = reconstruct_session(session, tmp_path, cfg, model=model)
+    assert s.status == "failed" and not s.ok and s.frames == 1, s
+    assert "disk nearly full (10 MB free" in s.reason and "--resume" in s.reason
+    with open_reconstruction(s.out) as r:
+        assert r.status == "partial" and r.frames == 1
+    monkeypatch.setattr(W, "free_bytes", real)
+    s2 = reconstruct_session(session, tmp_path, cfg, model=model, resume=True)
+    assert s2.status == "done" and s2.resumed_from == 1 and s2.frames == R.FRAMES
+    with open_reconstruction(s2.out) as r, open_reconstruction(tactile.out) as t:
+        for i in range(R.FRAMES):
+            assert np.allclose(r.hand(i).vertices, t.hand(i).vertices, atol=1e-5)
 
 
 def test_recorded_session_reconstructs(model, tmp_path, tiny_box_sim):

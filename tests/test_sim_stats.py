@@ -84,6 +84,18 @@ def test_cli_bad_input_one_line_error(args, msg):
     assert msg in r.stderr
 
 
+def test_cli_data_without_ground_truth_is_named(tiny, tmp_path):
+    import shutil
+
+    shutil.copytree(tiny / "ideal", tmp_path / "nogt")
+    for f in (tmp_path / "nogt").rglob("points.npz"):
+        f.unlink()                                   # a recording exported to HOT has no GT
+    r = run_capture("sim-stats", "--real", tmp_path / "nogt", "--sim", tiny / "ideal", "--quiet",
+                    timeout=60)
+    assert_one_line_error(r)
+    assert "no mano, points_obj, faces: sim-stats needs HOT data with ground truth" in r.stderr
+
+
 FIT_CHECK = dict(sequences=36, frames=40, seed=303)
 """The realistic simulation the sensor's final values were checked on (6 sequences per
 category; its frames 1-16 against the real sample's frames 1-16; docs/simulator.md). Smaller

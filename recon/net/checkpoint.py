@@ -38,8 +38,21 @@ def read_header(path) -> dict:
     """The JSON header of a checkpoint: {'config': NetConfig, 'meta': dict, 'version': int}.
     ValueError when it is not a vitam-net checkpoint or a newer version."""
     from safetensors import safe_open
-    with safe_open(str(path), framework="pt") as f:
-        md = f.metadata() or {}
+    p = Path(path)
+    if p.is_dir():
+        raise IsADirectoryError(f"{p} is a directory, not a tracking-net checkpoint")
+    if not p.is_file():
+        raise FileNotFoundError(f"{p}: no such checkpoint")
+    try:
+        with safe_open(str(p), framework="pt") as f:
+            md = f.metadata() or {}
+    except Exception as e:       # safetensors' own error types: a foreign or damaged file
+        from drivers.fileio import SNIFF_BYTES, known_format
+        with open(p, "rb") as fh:
+            what = known_format(fh.read(SNIFF_BYTES))
+        raise ValueError(f"{p} is not a tracking-net checkpoint (" +
+                         (f"it is {what}" if what else str(e).splitlines()[0] if str(e) else
+                          type(e).__name__) + ")") from None
     if md.get("format") != FORMAT:
         raise ValueError(f"{path}: not a {FORMAT} checkpoint")
     version = int(md.get("version", "0"))

@@ -13,6 +13,7 @@ from typing import Callable
 
 import numpy as np
 
+from drivers.fileio import atomic_write, atomic_write_text
 from sessions.reconstruction import Reconstruction
 
 HAND_CONVENTION = (
@@ -141,12 +142,15 @@ def export_gltf(r: Reconstruction, path, refined: bool = True, frames=None, fps:
     total = 12 + 8 + len(js) + 8 + len(binary)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "wb") as fh:
+
+    def write(fh) -> None:
         fh.write(struct.pack("<III", 0x46546C67, 2, total))
         fh.write(struct.pack("<II", len(js), 0x4E4F534A))
         fh.write(js)
         fh.write(struct.pack("<II", len(binary), 0x004E4942))
         fh.write(binary)
+
+    atomic_write(path, write)      # never a truncated .glb (disk full), never over a recording
     return path
 
 
@@ -180,12 +184,13 @@ def export_params(r: Reconstruction, path) -> Path:
     doc = hand_params_doc(r)
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.suffix == ".npz":
-        np.savez(path, meta=np.array(json.dumps(doc["meta"])), **doc["arrays"])
+        atomic_write(path, lambda f: np.savez(f, meta=np.array(json.dumps(doc["meta"])),
+                                              **doc["arrays"]))
     elif path.suffix == ".json":
         out = dict(doc["meta"])
         out["frames"] = int(len(doc["arrays"]["camera_index"]))
         out.update({k: np.asarray(v).tolist() for k, v in doc["arrays"].items()})
-        path.write_text(json.dumps(out))
+        atomic_write_text(path, json.dumps(out))
     else:
         raise ValueError(f"{path}: --params writes .npz or .json")
     return path

@@ -116,8 +116,9 @@ class SessionFrames:
             c, s = self.cfg.hot_normalisation
             return np.asarray(c, np.float64), float(s)
         raise SessionFormatError(
-            f"{self.s.path}: the point clouds are in HOT's normalised frame and the session "
-            f"stores no normalisation (give ReconstructConfig.hot_normalisation)")
+            f"{self.s.path}: the point clouds are in HOT's normalised frame (a recording of a "
+            f"HOT replay) and the session stores no normalisation: reconstruct the HOT sequence "
+            f"itself ('capture import-hot DIR', then reconstruct that session)")
 
     def points(self, camera_index: int) -> np.ndarray:
         """(n, 3) float64 metres in ``self.frame``, cropped to the workspace."""

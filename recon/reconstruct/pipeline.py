@@ -72,13 +72,10 @@ def load_model(path: str | Path | None = None, config: ReconstructConfig | None 
         if path is None:
             raise FileNotFoundError(f"no trained tracking-net checkpoint is shipped yet ({p}); "
                                     f"give one with --model PATH")
+        if p.is_dir():
+            raise IsADirectoryError(f"{p} is a directory, not a tracking-net checkpoint")
         raise FileNotFoundError(f"{p}: no such checkpoint")
-    try:
-        head = read_header(p)
-    except ValueError:
-        raise
-    except Exception as e:
-        raise ValueError(f"{p} is not a tracking-net checkpoint ({first_line(e)})") from None
+    head = read_header(p)           # a foreign or damaged file: one-line ValueError
     tracker = load(p, mesh_resolution=cfg.mesh_resolution, ik_iterations=cfg.ik_iterations)
     hand = HotHandForward(tracker.hand, convention="model")
     info = {"path": str(p.resolve()), "sha256": _sha256(p), "config": head["config"].to_dict(),
@@ -341,10 +338,14 @@ def _existing(out_path: Path, ident: dict, cfg: ReconstructConfig, resume: bool,
             same = cfg.same_run(ReconstructConfig.from_dict(r.config))
         except (ValueError, TypeError):
             same = False
+    if status == "complete" and not same:     # not what was asked for: say so, do not pass it off
+        summ.status, summ.frames, summ.total = "skipped", frames, frames
+        summ.reason = (f"{out_path.name} is a complete result made with other settings; --force "
+                       f"to redo it with these, or --out another folder")
+        return "stop"
     if status == "complete":
         summ.status, summ.frames, summ.total = "up-to-date", frames, frames
-        summ.reason = "already reconstructed" + (f" ({stale})" if stale else "") + \
-            ("" if same else " with other settings") + "; --force to redo"
+        summ.reason = "already reconstructed" + (f" ({stale})" if stale else "") + "; --force to redo"
         return "stop"
     if not resume:
         summ.status = "skipped"
@@ -368,7 +369,12 @@ def _run(s, out_path: Path, cfg: ReconstructConfig, resume: bool, force: bool, p
     summ.warnings = list(plan.warnings)
     summ.total = len(plan)
     if not len(plan):
-        raise SessionFormatError(f"{s.path}: no frames to reconstruct")
+        asked = ""
+        if cfg.frames is not None:
+            a, b = cfg.frames
+            asked = f" in --frames {a}:{'' if b is None else b}"
+        raise SessionFormatError(f"{s.path}: no frames to reconstruct{asked} (the session has "
+                                 f"{len(s.camera)} camera frames)")
     ident = source_identity(s)
     what = _existing(out_path, ident, cfg, resume, force, summ)
     if what == "stop":
@@ -393,6 +399,12 @@ def _run(s, out_path: Path, cfg: ReconstructConfig, resume: bool, force: bool, p
         w.close()
 
 
+DISK_RESERVE_BYTES = 16 << 20
+"""A chunk is written only while this much stays free beyond twice the last chunk's size."""
+DISK_FIRST_CHUNK_BYTES = 8 << 20
+"""The first chunk's size, assumed before one has been written (64 frames: ~2 - 6 MB)."""
+
+
 def _track(frames: SessionFrames, plan, w: ReconstructionWriter, model: Model,
            cfg: ReconstructConfig, mode: str, progress, cancel, summ, t_start) -> ReconstructSummary:
     tracker = model.tracker
@@ -414,11 +426,15 @@ def _track(frames: SessionFrames, plan, w: ReconstructionWriter, model: Model,
             tracker.set_warm_start(*w.stored_net_pose(start - 1))
     n = len(plan)
     from recon.cloud_fit import subsample
+    from sessions.record_writer import file_size
+    from sessions.writer import free_bytes
     # a chunk keeps only the points the fit uses (none when it does not run)
     fit_points = cfg.cloud_fit_config().max_points if cfg.fits_cloud() else 0
     net_ms, ref_ms, wr_ms = [], [], []
     done = start
     cancelled = False
+    chunk_bytes = DISK_FIRST_CHUNK_BYTES       # the last chunk's growth of the file
+    short = None                               # free bytes when the disk ran short
     if progress:
         progress(done, n)
     i = start
@@ -441,7 +457,15 @@ def _track(frames: SessionFrames, plan, w: ReconstructionWriter, model: Model,
         recs = [r.record(int(plan.camera_index[k]), int(plan.glove_index[k]),
                          float(plan.skew_ms[k]), float(plan.timestamp_s[k]))
                 for r, k in zip(results, idx)]
+        room = free_bytes(w.path)
+        if room < DISK_RESERVE_BYTES + 2 * chunk_bytes:
+            # stop while the file can still be closed cleanly: HDF5 running out of space in
+            # a write leaves a damaged file (and can take the process with it)
+            short = room
+            break
+        size0 = file_size(w.path)
         wr_ms += w.append(recs)
+        chunk_bytes = max(file_size(w.path) - size0, 1 << 16)
         net_ms += [r.net_ms for r in results]
         ref_ms += [r.refine_ms for r in results]
         for _ in recs:
@@ -459,7 +483,11 @@ def _track(frames: SessionFrames, plan, w: ReconstructionWriter, model: Model,
               "warnings": summ.warnings, "resumed_from": summ.resumed_from,
               "up_axis": summ.up_axis}, complete=complete)
     summ.status = "done" if complete else "cancelled"
-    if not complete:
+    if short is not None:
+        summ.status = "failed"
+        summ.reason = (f"disk nearly full ({short / 1e6:.0f} MB free in {w.path.parent}): "
+                       f"{w.frames} of {n} frames kept; free some space, then --resume")
+    elif not complete:
         summ.reason = f"cancelled after {w.frames} of {n} frames (--resume continues)"
     return summ
 

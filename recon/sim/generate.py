@@ -17,6 +17,8 @@ from .objects import CATEGORIES, make_object, sample_surface
 from .sensor import SENSORS, SensorConfig
 
 PC_PLY_POINTS = 10000
+MAX_RESOLUTION = 4096
+"""Largest depth image side (``--resolution``); larger images do not fit in memory."""
 
 
 @dataclass
@@ -77,8 +79,9 @@ class SimConfig:
             raise ValueError("give both camera width and height, or neither")
         if self.width is None:
             self.width, self.height = preset.width, preset.height
-        if self.width < 16 or self.height < 16:
-            raise ValueError("camera resolution must be at least 16 x 16")
+        if not (16 <= self.width <= MAX_RESOLUTION and 16 <= self.height <= MAX_RESOLUTION):
+            raise ValueError(f"camera resolution (--resolution) must be between 16x16 and "
+                             f"{MAX_RESOLUTION}x{MAX_RESOLUTION}, got {self.width}x{self.height}")
 
 
 @dataclass(frozen=True)
@@ -287,6 +290,9 @@ def generate(out: str | Path, cfg: SimConfig, workers: int = 1, progress=None) -
     from .writer import write_split_files
 
     out = Path(out)
+    if out.is_dir() and any(out.iterdir()):
+        # writing into an old run would mix two runs' frames and rewrite its split files
+        raise FileExistsError(f"{out} is not empty: generate into a new or empty directory")
     out.mkdir(parents=True, exist_ok=True)
     todo = jobs(cfg)
     results: list[dict] = []
@@ -345,6 +351,18 @@ def generate(out: str | Path, cfg: SimConfig, workers: int = 1, progress=None) -
                 (r["split"], f"{r['object']}-Sequence{r['sequence']:03d}-Depth{v + 1:03d}"))
     write_split_files(out, entries)
     return results
+
+
+def holds_dataset(root: str | Path) -> bool:
+    """Whether ``root`` holds a simulated dataset (a ``CLASS/OBJECT/SequenceNNN/sim.json``)."""
+    return any(Path(root).glob("*/*/Sequence*/sim.json"))
+
+
+def session_names(cfg: SimConfig) -> list[str]:
+    """The session file names ``write_sessions`` gives the sequences of a run of ``cfg``
+    (``<object>-SequenceNNN-DepthNNN.h5``; objects are named ``<category><k:02d>``)."""
+    return [f"{j.category}{j.obj_index:02d}-Sequence{j.seq_number:03d}-Depth{v + 1:03d}.h5"
+            for j in jobs(cfg) for v in range(cfg.views)]
 
 
 def write_sessions(root: str | Path, sessions_dir: str | Path, fps: float = 30.0,

@@ -140,6 +140,11 @@ def collect(root: str | Path, cfg: StatsConfig = StatsConfig(), progress=None) -
     last_seq, prev_active, run_len = None, None, None
     for i, (sq, fr) in enumerate(frames):
         pc, pt = fr.pointcloud(), fr.points()
+        missing = [k for k in ("force", "pc_ply") if k not in pc] + \
+            [k for k in ("mano", "points_obj", "faces") if k not in (pt or {})]
+        if missing:
+            raise HotFormatError(f"{fr.path}: no {', '.join(missing)}: sim-stats needs HOT data "
+                                 f"with ground truth (hand, object and the normalisation)")
         f = lay.gather(np.asarray(pc["force"], np.float64))
         active = f > 0
         # contact duration: runs of consecutive active frames per taxel, within a sequence

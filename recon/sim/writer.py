@@ -4,7 +4,7 @@
 real data's keys with the real data's shapes and dtypes (None placeholders included), plus
 extra keys that carry the simulator's ground truth (listed in ``EXTRA_POINTCLOUD_KEYS`` /
 ``EXTRA_POINTS_KEYS``; readers of the real data ignore them). Differences to the real data:
-``pc_hand`` has the built-in hand's V vertices (2680-2752, by hand-model version), not
+``pc_hand`` has the built-in hand's 2608 vertices, not
 MANO's 778; ``contact`` carries true labels instead of noise; object meshes have no duplicated
 seam vertices.
 """
