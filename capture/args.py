@@ -72,3 +72,14 @@ class OneLineParser(argparse.ArgumentParser):
 
     def error(self, message: str):   # noqa: D401  (argparse's API)
         self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+def missing_dir(path) -> str | None:
+    """Why ``path`` cannot be a data directory ("X: no such directory", "X is a file, not a
+    directory"), or None when it is one."""
+    from pathlib import Path
+
+    p = Path(path)
+    if p.is_dir():
+        return None
+    return f"{path} is a file, not a directory" if p.exists() else f"{path}: no such directory"

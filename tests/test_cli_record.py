@@ -235,7 +235,15 @@ def test_demo_runs(tmp_path):
             assert rec.frames == paired and rec.status == "complete"
             assert rec.hand(0).vertices.shape[1] == 3
     else:
-        assert "reconstruction skipped" in r.stdout
+        assert "no reconstruction at the end" in r.stdout
+
+
+def test_demo_checks_its_model_before_recording(tmp_path):
+    r = run_capture("demo", "--duration", 1, "--out", tmp_path / "demo.h5",
+                    "--reconstruct-frames", 3, "--model", tmp_path / "nope.safetensors")
+    assert_one_line_error(r)
+    assert "nope.safetensors" in r.stderr and "recording" not in r.stdout
+    assert not (tmp_path / "demo.h5").exists()
 
 
 def test_record_out_names_a_directory(tmp_path):

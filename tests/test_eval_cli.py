@@ -99,6 +99,14 @@ def test_prior_choice_and_progress_bar(_capture, small_hot):
     assert a["before"] == b["before"] and a["after"] != b["after"]
     bad = _capture(*args, "--prior", "flat")
     assert bad.returncode == 2 and "--prior must be net or paper" in bad.stderr
+    bad = _capture(*args, "--prior", "nope.json")
+    assert bad.returncode == 2 and "--prior nope.json: no such file" in bad.stderr
+    import h5py
+    with h5py.File(small_hot.parent / "rec.h5", "w"):
+        pass                                      # an HDF5 file is neither a prior nor a checkpoint
+    bad = _capture(*args, "--prior", str(small_hot.parent / "rec.h5"))
+    assert bad.returncode == 1 and "not a tracking-net checkpoint (it is an HDF5 file)" in bad.stderr
+    assert "internal error" not in bad.stderr
 
 
 def test_streaming_evaluation_and_correlated_noise(_capture, small_hot):

@@ -2,12 +2,14 @@
 damaged and foreign sessions skipped with one line while the others go on, one-line errors."""
 from __future__ import annotations
 
+import json
 import shutil
 import signal
 import subprocess
 import time
 
 import numpy as np
+import pytest
 
 from helpers import CAPTURE, REPO, assert_one_line_error, run_capture
 from helpers import recon_data as R
@@ -85,6 +87,12 @@ def test_bad_sessions_are_skipped_and_the_others_go_on(tmp_path, tiny_box_sim, c
     assert "done" in row["good.h5"]
     assert any("truncated" in l or "damaged" in l for l in lines)
     assert "2 of 3 session(s) not reconstructed" in out.out
+    # --json is strict JSON: the up-to-date row's undefined timings are null, not NaN
+    rc = main(["reconstruct", str(ok), "--model", str(R.checkpoint()), "--threads", "1",
+               "--frames", "0:1", "--json"])
+    doc = capsys.readouterr().out.strip().splitlines()[-1]
+    rows = json.loads(doc, parse_constant=lambda c: pytest.fail(f"{c} in --json output"))
+    assert rc == 0 and [r["status"] for r in rows] == ["up-to-date"]
     # a result file is not a session
     from recon.reconstruct import reconstruct_session
     shutil.copy(result_path(ok), foreign)
@@ -104,6 +112,19 @@ def test_one_line_errors(tmp_path, capsys):
         assert main(["reconstruct", str(s), "--model", str(R.checkpoint()), *args]) == 1
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and what in err[0]
+    for frames, what in (("5:2", "B must be greater than A"), ("-1:3", "count from 0"),
+                         ("0:-1", "count from 0")):
+        p = run_capture("reconstruct", s, f"--frames={frames}")
+        assert_one_line_error(p)
+        assert what in p.stderr, p.stderr
+    assert main(["reconstruct", str(s), "--model", str(R.checkpoint()), "--frames", "100:200"]) == 1
+    out = capsys.readouterr()
+    assert "no frames to reconstruct in --frames 100:200 (the session has 1 camera frames)" in out.err
+    # a file that is not a checkpoint: one line, in-process and before any Ray worker starts
+    for args in ([], ["--ray", "local", "--workers", "1"]):
+        assert main(["reconstruct", str(s), "--model", str(s), *args]) == 1
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "not a tracking-net checkpoint (it is an HDF5 file)" in err[0], err
     from recon.net.tracker import SHIPPED
     if not SHIPPED.is_file():
         assert main(["reconstruct", str(s)]) == 1

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from capture.cli import main
 from helpers import recon_data as R
@@ -15,7 +16,8 @@ def test_eval_reconstruct_json(tiny_box_sim, capsys):
                "--max-sequences", "2", "--model", str(R.checkpoint()), "--json"])
     out = capsys.readouterr().out
     assert rc == 0, out
-    res = json.loads(out.strip().splitlines()[-1])
+    res = json.loads(out.strip().splitlines()[-1],        # strict JSON: no NaN
+                     parse_constant=lambda c: pytest.fail(f"{c} in --json output"))
     assert set(res) >= {"net", "tactile", "fixed", "ms_per_frame", "frames", "per_category"}
     assert res["frames"] == 2 * R.FRAMES
     for s in ("net", "tactile", "fixed"):

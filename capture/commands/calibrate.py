@@ -17,7 +17,7 @@ DESCRIPTION = """Calibrations, each written as a versioned file (docs/calibratio
 
   capture calibrate tare --glove PORT|emulated [--seconds S] [--out FILE] [--calib BASE] [--drift]
   capture calibrate tare --from REC.npz|S.h5 [--start S] [--seconds S] [...]
-  capture calibrate force --glove PORT|emulated --loads 0.5,1,2,5 [--region NAME[,...]] [--mode block|taxel]
+  capture calibrate force --glove PORT|emulated --loads 0.1,0.5,2,8,25 [--region NAME[,...]] [--mode block|taxel]
   capture calibrate force --from-files REC.npz [...] [--region NAME]
   capture calibrate extrinsics --camera oak|replay:PATH|synthetic [--board SPEC] [--method auto|board|plane]
   capture calibrate extrinsics --image IMG.png --intrinsics fx,fy,cx,cy [--board SPEC]
@@ -25,8 +25,9 @@ DESCRIPTION = """Calibrations, each written as a versioned file (docs/calibratio
   capture calibrate extrinsics --from-file E.json --write S.h5   (store an existing file)
   capture calibrate sync S.h5 [--write] [--out FILE]
 
-With --glove emulated a virtual calibration bench stands in for the glove and the operator:
-it applies each requested load itself."""
+With --glove emulated a virtual calibration bench stands in for the glove: it applies each
+requested load itself, and each step still waits for Enter (yes '' | capture calibrate ... runs
+it unattended)."""
 
 # calib.extrinsics_job.DEFAULT_BOARD, written out: importing calib here would slow every
 # `capture --help` (tests/test_calib_jobs.py checks that the two agree)
@@ -63,7 +64,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                                    "from recordings of known loads, prompting for each load.")
     _glove_args(f, required=False)
     f.add_argument("--loads", metavar="L1,L2,...",
-                   help="loads to apply, in order (N, e.g. 0.5,1,2,5); a rest step comes first")
+                   help="loads to apply, in order (N, e.g. 0.1,0.5,2,8,25); a rest step comes first")
     f.add_argument("--region", metavar="NAME[,NAME...]",
                    help="region(s) the loads are placed on (e.g. index_finger3; default: all 22, "
                         "one after another)")
@@ -190,7 +191,7 @@ def _parse_loads(text: str | None) -> tuple[float, ...]:
     try:
         loads = tuple(float(x) for x in text.split(",") if x.strip())
     except ValueError:
-        raise CommandError(f"bad --loads {text!r}: use numbers separated by commas (0.5,1,2,5)") from None
+        raise CommandError(f"bad --loads {text!r}: use numbers separated by commas (0.1,0.5,2,8,25)") from None
     if not loads:
         raise CommandError("--loads is empty")
     return loads

@@ -30,6 +30,7 @@ def run(args) -> int:
         raise CommandError("--duration must be > 0")
     if args.reconstruct_frames < 0:
         raise CommandError("--reconstruct-frames must be >= 0")
+    model = _model(args) if args.reconstruct_frames else None   # a bad --model: before recording
     out = args.out or default_out(prefix="demo-")
     with tempfile.TemporaryDirectory(prefix="vitam-demo-") as tmp:
         seq = write_demo_sequence(tmp)
@@ -49,7 +50,33 @@ def run(args) -> int:
     rc = validate.check(out)
     if rc or not args.reconstruct_frames:
         return rc
-    return _reconstruct(out, args, norm)
+    return _reconstruct(out, args, norm, model)
+
+
+def _config(args, norm=None):
+    from recon.reconstruct import ReconstructConfig
+
+    # the replayed clouds are the simulator's own world frame (+z up), which a live recording
+    # of a replay does not say: nothing to search
+    return ReconstructConfig(model=args.model, frames=(0, args.reconstruct_frames),
+                             hot_normalisation=norm, orientation="fixed")
+
+
+def _model(args):
+    """The reconstruction's model, loaded before anything is recorded: a bad ``--model`` is a
+    one-line error; without a shipped checkpoint (and no ``--model``) the demo records only."""
+    from capture.cli import CommandError
+    from drivers.errors import first_line
+    from recon.reconstruct import load_model
+
+    cfg = _config(args)
+    try:
+        return load_model(cfg.model, cfg)
+    except (FileNotFoundError, ValueError, OSError) as e:
+        if args.model is not None:
+            raise CommandError(f"--model {first_line(e)}") from None
+        print(f"demo: no reconstruction at the end: {first_line(e)}")
+        return None
 
 
 def _normalisation(seq) -> tuple:
@@ -62,25 +89,18 @@ def _normalisation(seq) -> tuple:
     return tuple(float(x) for x in c), float(s)
 
 
-def _reconstruct(out, args, norm) -> int:
+def _reconstruct(out, args, norm, model) -> int:
     import sys
 
     from tqdm import tqdm
 
     from capture.commands.reconstruct import print_table
-    from drivers.errors import first_line
-    from recon.reconstruct import ReconstructConfig, load_model, reconstruct_session
+    from recon.reconstruct import reconstruct_session
 
-    # the replayed clouds are the simulator's own world frame (+z up), which a live recording
-    # of a replay does not say: nothing to search
-    cfg = ReconstructConfig(model=args.model, frames=(0, args.reconstruct_frames),
-                            hot_normalisation=norm, orientation="fixed")
-    print()
-    try:
-        model = load_model(cfg.model, cfg)
-    except (FileNotFoundError, ValueError, OSError) as e:
-        print(f"demo: reconstruction skipped: {first_line(e)}")
+    if model is None:
         return 0
+    cfg = _config(args, norm)
+    print()
     print(f"demo: reconstructing the first {args.reconstruct_frames} camera frames "
           f"(network + tactile refinement)")
     with tqdm(total=args.reconstruct_frames, unit="frame", desc="reconstruct", disable=None,

@@ -30,11 +30,11 @@ def discover_all() -> dict:
 
 
 def run(args) -> int:
-    import json
+    from capture import jsonout
 
     found = discover_all()
     if args.json:
-        print(json.dumps(found, indent=1))
+        print(jsonout.dumps(found, indent=1))
         return 0
     print("serial ports (gloves):")
     if not found["serial"]:

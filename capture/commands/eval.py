@@ -15,11 +15,11 @@ from __future__ import annotations
 import argparse
 from dataclasses import replace
 
-from capture.args import integer, number
+from capture.args import integer, missing_dir, number
 from drivers.errors import first_line
 
 NAME = "eval"
-HELP = "evaluate the force-aware hand-pose optimisation (refine, ablation)"
+HELP = "evaluate the refinement, the network and the whole pipeline (refine, ablation, table, prior, net, reconstruct)"
 DESCRIPTION = """\
 Evaluate the force-aware hand-pose optimisation on HOT-style data with ground truth (e.g. from
 'capture simulate'). The realistic protocol (default) starts from a tracking-net-like error
@@ -163,11 +163,13 @@ def _check(args) -> None:
         raise CommandError(f"--noise-model must be {' or '.join(NOISE_MODELS)}, got "
                            f"{args.noise_model!r}", 2)
     if args.prior is not None and args.prior not in PRIORS and not Path(args.prior).is_file():
+        if Path(args.prior).suffix or "/" in args.prior:
+            raise CommandError(f"--prior {args.prior}: no such file", 2)
         raise CommandError(f"--prior must be {' or '.join(PRIORS)} or a prior FILE, got "
                            f"{args.prior!r}", 2)
     for d in args.data:
-        if not Path(d).is_dir():
-            raise CommandError(f"--data {d}: no such directory")
+        if missing_dir(d):
+            raise CommandError(f"--data {missing_dir(d)}")
 
 
 def _prior_doc(args) -> dict | None:
@@ -184,16 +186,19 @@ def _prior_doc(args) -> dict | None:
 
 
 def _fit_prior(args) -> int:
-    from pathlib import Path
-
     from capture.cli import CommandError
     from drivers.hot import HotFormatError
     from recon.refine_prior import save_prior
     from recon.refine_protocol import ProtocolConfig, fit_prior_on
     from recon.refine_start import StartModel
 
-    if not Path(args.data).is_dir():
-        raise CommandError(f"--data {args.data}: no such directory")
+    from drivers.fileio import replace_refusal
+
+    if missing_dir(args.data):
+        raise CommandError(f"--data {missing_dir(args.data)}")
+    why = replace_refusal(args.out)
+    if why:
+        raise CommandError(f"--out {why}")
     try:
         doc = fit_prior_on(args.data, protocol=ProtocolConfig(StartModel(
             target_mpjpe_mm=args.noise_mm)), seed=args.seed, max_sequences=args.max_sequences,
@@ -210,8 +215,7 @@ def _fit_prior(args) -> int:
 
 def _run_realistic(args, cfg, prior) -> int:
     """refine / ablation / table under the realistic protocol (recon.refine_protocol)."""
-    import json
-
+    from capture import jsonout
     from capture.cli import CommandError
     from drivers.hot import HotFormatError
     from recon import eval_refine as ev
@@ -254,9 +258,9 @@ def _run_realistic(args, cfg, prior) -> int:
     if args.eval_command == "refine":
         r = out["rows"]["config"]["all"]
         if args.json:
-            print(json.dumps({"before": r["before"], "after": r["after"],
-                              "ms_per_frame": out["rows"]["config"]["ms_per_frame"],
-                              "frames": out["frames"], "mode": cfg.mode, "pairs": cfg.pairs}))
+            print(jsonout.dumps({"before": r["before"], "after": r["after"],
+                                 "ms_per_frame": out["rows"]["config"]["ms_per_frame"],
+                                 "frames": out["frames"], "mode": cfg.mode, "pairs": cfg.pairs}))
             return 0
         print(head)
         print(f"{'':8s} {'MPJPE mm':>9s} {'PD mm':>7s} {'CIoU %':>7s}")
@@ -273,7 +277,7 @@ def _run_realistic(args, cfg, prior) -> int:
     if args.json:
         if args.eval_command == "ablation":
             out["paper"] = {k: dict(zip(rp.METRICS, v)) for k, v in ev.PAPER_ABLATION.items()}
-        print(json.dumps(out))
+        print(jsonout.dumps(out))
         return 0
     print(head)
     if args.eval_command == "ablation":
@@ -309,8 +313,7 @@ def _fmt(v: float) -> str:
 
 
 def run(args) -> int:
-    import json
-
+    from capture import jsonout
     from capture.cli import CommandError
 
     if args.eval_command == "net":
@@ -357,7 +360,7 @@ def run(args) -> int:
 
     if args.eval_command == "refine":
         if args.json:
-            print(json.dumps(rep.to_dict()))
+            print(jsonout.dumps(rep.to_dict()))
             return 0
         print(f"{rep.sequences} sequences, {rep.frames} frames; mode {rep.mode}, pairs "
               f"{rep.pairs}; start noise {rep.noise_mm:.1f} mm (seed {rep.seed})")
@@ -377,7 +380,7 @@ def run(args) -> int:
         out = {name: r.to_dict() for name, r in reps.items()}
         out["paper"] = {k: dict(zip(("mpjpe_mm", "pd_mm", "ciou_pct"), v))
                         for k, v in ev.PAPER_ABLATION.items()}
-        print(json.dumps(out))
+        print(jsonout.dumps(out))
         return 0
     first = next(iter(reps.values()))
     print(f"{first.sequences} sequences, {first.frames} frames; start noise "

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 
+from capture import jsonout
+from capture.args import missing_dir
+from drivers.errors import first_line
 from recon.net.orientation import ORIENTATION_MODES
 
 DESCRIPTION = """\
@@ -81,16 +83,6 @@ def add_parser(sub) -> argparse.ArgumentParser:
     return p
 
 
-def _nan_to_none(x):
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _nan_to_none(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_nan_to_none(v) for v in x]
-    return x
-
-
 def _paths(data, split, max_sequences):
     from pathlib import Path
 
@@ -108,10 +100,11 @@ def run(args) -> int:
     from pathlib import Path
 
     from capture.cli import CommandError
-    if not Path(args.data).is_dir():
-        raise CommandError(f"--data {args.data}: no such directory")
+    if missing_dir(args.data):
+        raise CommandError(f"--data {missing_dir(args.data)}")
     if args.model is not None and not Path(args.model).is_file():
-        raise CommandError(f"--model {args.model}: no such file")
+        raise CommandError(f"--model {args.model}: " + ("a directory, not a checkpoint file"
+                                                        if Path(args.model).is_dir() else "no such file"))
     if args.error_model and args.model is None:
         raise CommandError("--error-model writes into the checkpoint: give it with --model")
     import torch
@@ -132,7 +125,8 @@ def run(args) -> int:
     except FileNotFoundError:
         raise CommandError(f"no tracking-net checkpoint at {model}") from None
     except (ValueError, OSError) as e:
-        raise CommandError(f"{model}: {e}") from None
+        msg = first_line(e)
+        raise CommandError(msg if model in msg else f"{model}: {msg}") from None
     from tqdm import tqdm
     per_seq = [min(len(HotSequence(p)), args.max_frames or 10 ** 9) for p in paths]
     variants = ABLATION_VARIANTS if args.ablation else ABLATION_VARIANTS[:1]
@@ -181,7 +175,7 @@ def run(args) -> int:
     if em is not None:
         out["error_model"] = em
     if args.json:
-        print(json.dumps(_nan_to_none(out), indent=1, allow_nan=False))
+        print(jsonout.dumps(out, indent=1))
         return 0
     print(f"{out['frames']} frames ({args.split}), {out['ms_per_frame']:.1f} ms per frame, "
           f"{out['empty_meshes']} empty meshes")

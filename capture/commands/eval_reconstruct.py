@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from capture.args import integer
+from capture.args import integer, missing_dir
 from capture.commands.reconstruct import add_pipeline_arguments, pipeline_settings
 
 
@@ -35,19 +35,18 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    import json
     import sys
-    from pathlib import Path
 
     from tqdm import tqdm
 
+    from capture import jsonout
     from capture.cli import CommandError
     from drivers.errors import HotFormatError, first_line
     from recon.reconstruct import ReconstructConfig, load_model
     from recon.reconstruct.evaluate import STAGES, evaluate
 
-    if not Path(args.data).is_dir():
-        raise CommandError(f"--data {args.data}: no such directory")
+    if missing_dir(args.data):
+        raise CommandError(f"--data {missing_dir(args.data)}")
     cfg = ReconstructConfig(model=args.model, **pipeline_settings(args),
                             **({} if args.chunk is None else {"chunk": args.chunk}))
     try:
@@ -68,7 +67,7 @@ def run(args) -> int:
     finally:
         bar.close()
     if args.json:
-        print(json.dumps(res))
+        print(jsonout.dumps(res))
         return 0
     print(f"{res['frames']} frames, {len(res['sequences'])} sequences")
     head = f"{'stage':8} {'IoU %':>7} {'CD mm':>7} {'MPJPE mm':>9} {'PD mm':>7} {'CIoU %':>7}"

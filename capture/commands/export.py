@@ -100,6 +100,11 @@ def _run_reconstruction(args) -> int:
 
     if args.open3d:
         raise CommandError("--open3d exports sessions, not reconstructions")
+    from drivers.fileio import replace_refusal
+    target = args.gltf or args.params
+    why = target and replace_refusal(target, inputs=(args.session, args.source_session))
+    if why:
+        raise CommandError(why)
     refined = not args.net
     try:
         with open_reconstruction(args.session) as r:

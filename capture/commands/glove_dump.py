@@ -180,11 +180,12 @@ class _Spool:
 
 
 def run(args) -> int:
-    import json
     import os
     import stat
 
+    from capture import jsonout
     from capture.cli import CommandError
+    from drivers.fileio import replace_refusal
     from drivers.glove_codec import GloveDecoder
 
     path = args.file
@@ -197,6 +198,9 @@ def run(args) -> int:
             raise CommandError(f"--npy {args.npy}: no such directory {out_dir}")
         if not os.access(out_dir, os.W_OK):
             raise CommandError(f"--npy {args.npy}: directory {out_dir} is not writable")
+        why = replace_refusal(args.npy, inputs=(path,))
+        if why:
+            raise CommandError(f"--npy {why}")
     ser = f = fd = None
     kind = "file"
     if _is_url(path):
@@ -297,9 +301,9 @@ def run(args) -> int:
         if spool is not None:
             spool.close()
     if args.json:
-        print(json.dumps({"frames": st.frames, "byte_order": byte_order,
-                          "checksum_errors": st.checksum_errors,
-                          "bytes_skipped": st.bytes_skipped, "bytes": total}))
+        print(jsonout.dumps({"frames": st.frames, "byte_order": byte_order,
+                             "checksum_errors": st.checksum_errors,
+                             "bytes_skipped": st.bytes_skipped, "bytes": total}))
     else:
         print(f"{path}: {total} bytes" + (" (interrupted)" if interrupted else ""))
         print(f"  frames          {st.frames}")

@@ -20,8 +20,7 @@ def run(args) -> int:
 def show(session, as_json: bool = False, events: bool = False) -> int:
     """Print what a session holds (text, or one JSON object); a file that is not a session is a
     one-line CommandError."""
-    import json
-
+    from capture import jsonout
     from capture.cli import CommandError
     from sessions.format import SessionFormatError
     from sessions.info import session_info
@@ -31,7 +30,7 @@ def show(session, as_json: bool = False, events: bool = False) -> int:
     except SessionFormatError as e:
         raise CommandError(str(e)) from None
     if as_json:
-        print(json.dumps(d, default=str))
+        print(jsonout.dumps(d, default=str))
         return 0
     for line in text_lines(d, events=events):
         print(line)

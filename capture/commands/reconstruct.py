@@ -27,6 +27,12 @@ def _frames(text: str) -> tuple:
     except ValueError:
         raise argparse.ArgumentTypeError(f"--frames takes A:B (camera frames, B exclusive; "
                                          f"either may be empty), not {text!r}") from None
+    if start < 0 or (stop is not None and stop < 0):
+        raise argparse.ArgumentTypeError(f"--frames {text}: camera frames count from 0 (no "
+                                         f"negative indices)")
+    if stop is not None and stop <= start:
+        raise argparse.ArgumentTypeError(f"--frames {text}: B must be greater than A (B is "
+                                         f"exclusive)")
     return start, stop
 
 
@@ -73,18 +79,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    import json
     import sys
+    from pathlib import Path
 
     from tqdm import tqdm
 
+    from capture import jsonout
     from capture.cli import CommandError
     from drivers.errors import first_line
     from recon.reconstruct import ReconstructConfig
     from recon.reconstruct import batch
 
     if args.out:
-        from pathlib import Path
         o = Path(args.out)
         if o.exists() and not o.is_dir():
             raise CommandError(f"--out {o} is a file; it names a folder for the results")
@@ -108,7 +114,6 @@ def run(args) -> int:
         bars = {}
 
         def start(s):
-            from pathlib import Path
             bars[s] = tqdm(total=None, unit="frame", desc=Path(s).name[:32], position=1,
                            leave=False, disable=disable, file=sys.stderr)
 
@@ -135,15 +140,19 @@ def run(args) -> int:
                                "(--resume continues them)", 130) from None
         overall.close()
     else:
-        from pathlib import Path
         if cfg.model is None:
             from recon.net.tracker import SHIPPED
             if not SHIPPED.is_file():
                 raise CommandError(f"no trained tracking-net checkpoint is shipped yet ({SHIPPED}); "
                                    f"give one with --model PATH")
-        elif not Path(cfg.model).is_file():
-            raise CommandError(f"{cfg.model}: no such checkpoint")
         else:
+            # the header here (JSON only, no tensors): a foreign file is one line now, not a
+            # dead actor on every worker later
+            from recon.net.checkpoint import read_header
+            try:
+                read_header(cfg.model)
+            except (ValueError, OSError) as e:
+                raise CommandError(first_line(e)) from None
             cfg.model = str(Path(cfg.model).resolve())
         try:
             res = batch.connect_ray(args.ray, num_cpus=(args.workers or 2) * args.cpus_per_worker
@@ -163,9 +172,13 @@ def run(args) -> int:
         overall.close()
         rows = rows_sorted
     if args.json:
-        print(json.dumps([r.to_dict() for r in rows], default=str))
+        print(jsonout.dumps([r.to_dict() for r in rows], default=str))
     else:
         print_table(rows)
+    for r in rows:        # the failures on stderr too, one line each, for scripts and logs
+        if not r.ok:
+            print(f"capture reconstruct: {Path(r.session).name}: {r.status}: {r.reason}",
+                  file=sys.stderr)
     return 0 if all(r.ok for r in rows) else 1
 
 

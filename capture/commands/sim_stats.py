@@ -36,9 +36,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
     import math
 
+    from capture import jsonout
     from capture.cli import CommandError
     from recon.sim.stats import StatsConfig, format_table, sim_stats
 
@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
                "sim": {k: clean(v) for k, v in res["sim"].items()},
                "rows": [{k: clean(v) for k, v in r.items()} for r in res["rows"]],
                "targets_met": res["targets_met"], "config": res["config"]}
-        print(json.dumps(doc, indent=1))
+        print(jsonout.dumps(doc, indent=1))
     else:
         print(format_table(res["rows"]))
         n_ok = sum(1 for r in res["rows"] if r["target"] and r["ok"])

@@ -27,7 +27,8 @@ def _categories(text: str) -> tuple[str, ...]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", required=True, help="output root directory (HOT layout)")
+    p.add_argument("--out", required=True,
+                   help="output root directory (HOT layout); must be new or empty")
     p.add_argument("--categories", type=_categories,
                    default=("bottle", "box", "sphere", "sponge", "plasticine", "toy"),
                    help="comma-separated object categories (default: all six: "
@@ -51,8 +52,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "dropout; default) or 'photoneo' (structured light as in HOT: sub-mm "
                         "noise, projector shadows)")
     p.add_argument("--resolution", default=None,
-                   help="depth image WIDTHxHEIGHT (default: the camera's, oak 640x400, "
-                        "photoneo 1032x772)")
+                   help="depth image WIDTHxHEIGHT, 16 to 4096 each (default: the camera's, "
+                        "oak 640x400, photoneo 1032x772)")
     p.add_argument("--occupancy-points", type=integer(min=0), default=100000,
                    help="occupancy samples per frame (default 100000 as HOT; 0 = none)")
     p.add_argument("--no-depth", action="store_true",
@@ -72,6 +73,33 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def _check_writable_dir(path, option: str) -> None:
+    """A CommandError naming ``option`` unless ``path`` is (or can be made) a directory a file
+    can be written in. Directories made for the check are removed again (the run makes them)."""
+    import os
+    import tempfile
+    from pathlib import Path
+
+    from capture.cli import CommandError
+
+    path = Path(path)
+    new = [p for p in (path, *path.parents) if not p.exists()]
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=path, prefix=".write-test-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise CommandError(f"{option} {path} is not a writable directory "
+                           f"({e.strerror or e})") from None
+    finally:
+        for d in new:                  # deepest first
+            try:
+                d.rmdir()
+            except OSError:
+                pass
+
+
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -89,9 +117,7 @@ def run(args: argparse.Namespace) -> int:
     if args.fps <= 0:
         raise CommandError("--fps must be > 0")
     out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise CommandError(f"--out {out} exists and is not a directory")
-    from recon.sim.generate import SimConfig, generate
+    from recon.sim.generate import SimConfig, generate, holds_dataset, session_names
 
     try:
         cfg = SimConfig(categories=args.categories, sequences=args.sequences, frames=args.frames,
@@ -101,6 +127,24 @@ def run(args: argparse.Namespace) -> int:
                         grasp=args.grasp, hand_shape=args.hand_shape)
     except ValueError as e:
         raise CommandError(str(e)) from None
+    # the output directories, before any simulation work: a new or empty --out (writing into
+    # an old run would mix the two runs' frames and rewrite its split files), both writable
+    if out.exists() and not out.is_dir():
+        raise CommandError(f"--out {out} exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()):
+        what = "a simulated dataset" if holds_dataset(out) else "files"
+        raise CommandError(f"--out {out} already holds {what}: choose a new --out or remove it")
+    _check_writable_dir(out, "--out")
+    if args.sessions:
+        sessions = Path(args.sessions)
+        if sessions.exists() and not sessions.is_dir():
+            raise CommandError(f"--sessions {sessions} exists and is not a directory")
+        taken = [n for n in session_names(cfg) if (sessions / n).exists()]
+        if taken:
+            raise CommandError(f"--sessions {sessions} already holds {taken[0]}"
+                               f"{f' (and {len(taken) - 1} more)' if len(taken) > 1 else ''}"
+                               f" of this run: choose another --sessions or remove them")
+        _check_writable_dir(sessions, "--sessions")
     from tqdm import tqdm
 
     bar = tqdm(total=cfg.sequences * cfg.frames, unit="frame", disable=args.quiet,
@@ -112,6 +156,10 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         results = generate(out, cfg, workers=args.workers, progress=progress)
+    except KeyboardInterrupt:
+        bar.close()
+        raise CommandError(f"interrupted; {out} holds a partial dataset: remove it (or choose "
+                           f"another --out) before simulating again", 130) from None
     finally:
         bar.close()
     n_frames = sum(r["frames"] for r in results)

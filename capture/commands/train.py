@@ -15,8 +15,10 @@ the output of `capture simulate`; validate on the val split after every epoch. W
 about the vertical, scale, depth noise, point dropout, tactile noise) unless --no-augment.
 Writes OUT/log.csv, OUT/tb (TensorBoard, when installed) and OUT/last.safetensors
 (safetensors + JSON config, never pickle) every epoch; --resume continues from
-OUT/last.safetensors after an interruption. After the last epoch the net's error model on the
-validation set is stored in the checkpoint. Seeded and deterministic on the CPU.
+OUT/last.safetensors after an interruption. An OUT that already holds a run is refused without
+--resume (nothing is overwritten), and --resume needs OUT/last.safetensors. After the last epoch
+the net's error model on the validation set is stored in the checkpoint. Seeded and
+deterministic on the CPU.
 
 examples:
   capture train --data data/hot-sim --config cpu --epochs 20 --out runs/cpu
@@ -38,8 +40,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", choices=("cpu", "paper", "tiny"), default="cpu",
                    help="net configuration (default cpu; paper needs a GPU)")
     p.add_argument("--epochs", type=integer(min=1), default=10, help="epochs (default 10)")
-    p.add_argument("--out", default="runs/net", help="run directory (default runs/net)")
-    p.add_argument("--resume", action="store_true", help="continue from OUT/last.safetensors")
+    p.add_argument("--out", default="runs/net",
+                   help="run directory (default runs/net); must not hold a run unless --resume")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in OUT (from OUT/last.safetensors)")
     p.add_argument("--seed", type=integer(min=0), default=0, help="random seed (default 0)")
     p.add_argument("--init", metavar="CKPT", default=None,
                    help="start from this checkpoint's weights (same --config) with a fresh Adam; "
@@ -53,6 +57,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="use at most this many sequences per split")
     p.add_argument("--threads", type=integer(min=1), default=None, help="torch threads")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _check_out(out, resume: bool) -> None:
+    """Without --resume, OUT must not hold a run (its checkpoint and log would be overwritten);
+    with it, OUT must hold a checkpoint to continue from."""
+    from pathlib import Path
+
+    from capture.cli import CommandError
+
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise CommandError(f"--out {out} exists and is not a directory")
+    last, log = out / "last.safetensors", out / "log.csv"
+    if resume:
+        if not last.is_file():
+            raise CommandError(f"--resume: nothing to resume in {out} (no last.safetensors); "
+                               f"leave out --resume to start a new run")
+    elif last.exists() or log.exists():
+        raise CommandError(f"{out} already holds a training run: --resume continues it, or "
+                           f"choose another --out")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -75,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
                           init=args.init, lr_scale=args.lr_scale)
     except ValueError as e:
         raise CommandError(str(e)) from None
+    _check_out(args.out, args.resume)
     from tqdm import tqdm
     bar = None
 
@@ -92,6 +117,9 @@ def run(args: argparse.Namespace) -> int:
         res = train(cfg, progress)
     except (HotFormatError, ValueError) as e:
         raise CommandError(str(e)) from None
+    except KeyboardInterrupt:
+        raise CommandError(f"interrupted; the checkpoint of the last finished epoch is kept in "
+                           f"{cfg.out} (--resume continues from it)", 130) from None
     finally:
         if bar is not None:
             bar.close()

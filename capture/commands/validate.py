@@ -38,8 +38,7 @@ def check(session, as_json: bool = False, repair: bool = False, out=None, quick:
     """Print the validation report (text, or one JSON object), repairing first if asked.
     Returns 0 only when the file is sound; a file that is not a session is a one-line
     CommandError in text mode."""
-    import json
-
+    from capture import jsonout
     from capture.cli import CommandError
     from sessions.format import SessionFormatError
     from sessions.info import check_session
@@ -55,7 +54,7 @@ def check(session, as_json: bool = False, repair: bool = False, out=None, quick:
         d = rep.to_dict()
         if res.repaired:
             d["repaired_to"] = str(res.repaired)
-        print(json.dumps(d))
+        print(jsonout.dumps(d))
         return 0 if rep.sound else 1
     for line in text_lines(rep, res.repaired):
         print(line)
