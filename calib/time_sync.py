@@ -170,6 +170,8 @@ def estimate_offset(t_glove_s, glove_signal, t_cam_s, cam_signal, max_lag_s: flo
     if np.nanstd(c) == 0:
         raise SyncError("no press seen by the camera (its signal is constant)")
     dt = 1.0 / rate_hz
+    # a lag beyond the streams' span leaves them no overlap: searching further only pads
+    max_lag_s = min(float(max_lag_s), max(tg.max(), tc.max()) - min(tg.min(), tc.min()))
     t0 = min(tg.min(), tc.min()) - max_lag_s
     t1 = max(tg.max(), tc.max()) + max_lag_s
     n = int(np.ceil((t1 - t0) / dt)) + 1

@@ -521,10 +521,14 @@ def _rows_stored(ds, a: int, b: int) -> bool:
     return True
 
 
+def _in_stored_chunks(f, names, i: int) -> bool:
+    """Row ``i`` of each per-frame dataset ``names`` (those present) lies in a stored chunk."""
+    return all(_chunk_stored(f[name], i) for name in names if name in f)
+
+
 def _glove_row_ok(f, i: int) -> bool:
-    for name in GLOVE_FRAME_DATASETS:
-        if name in f and not _chunk_stored(f[name], i):
-            return False
+    if not _in_stored_chunks(f, GLOVE_FRAME_DATASETS, i):
+        return False
     raw = f[F.G_RAW]
     try:
         row = raw[i]
@@ -538,9 +542,8 @@ def _glove_row_ok(f, i: int) -> bool:
 
 
 def _camera_row_ok(f, i: int) -> bool:
-    for name in CAMERA_FRAME_DATASETS:
-        if name in f and not _chunk_stored(f[name], i):
-            return False
+    if not _in_stored_chunks(f, CAMERA_FRAME_DATASETS, i):
+        return False
     if F.C_DEPTH in f and not _rows_stored(f[F.C_DEPTH], i, i + 1):
         return False
     if F.C_POINTS in f:

@@ -199,6 +199,9 @@ def test_sync_recovers_injected_offset(offset):
     res = estimate_sync(tg, force_activity(F), tc, proximity_signal(D))
     assert abs(res.offset_s - offset) < 0.025          # one glove frame period
     assert res.peak > 0.7 and res.n_events == 6
+    # a search wider than the recording (--max-lag 1000) is the whole recording, not "no overlap"
+    wide = estimate_sync(tg, force_activity(F), tc, proximity_signal(D), max_lag_s=1000.0)
+    assert abs(wide.offset_s - offset) < 0.025
 
 
 def test_sync_recovers_linear_drift():

@@ -81,6 +81,12 @@ def test_exports_refuse_to_write_over_the_result_or_its_session(tmp_path, tiny_b
         assert_one_line_error(e)
         assert "refusing to write over it" in e.stderr or "also an input" in e.stderr, e.stderr
     assert {p: _sha(p) for p in sums} == sums
+    cut = tmp_path / "cut.recon.h5"                 # a damaged result is named as such
+    data = res.read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    e = run_capture("export", cut, "--gltf", tmp_path / "cut.glb")
+    assert_one_line_error(e)
+    assert "damaged or truncated" in e.stderr and not (tmp_path / "cut.glb").exists(), e.stderr
     ok = run_capture("export", res, "--gltf", tmp_path / "scene.glb")
     assert ok.returncode == 0, ok.stderr
     assert (tmp_path / "scene.glb").stat().st_size > 100

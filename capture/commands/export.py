@@ -43,21 +43,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="reconstruction --hot: the source session (default: the path the result stores)")
 
 
-def _is_reconstruction(path) -> bool:
+def _reconstruction_problem(path) -> str | None:
+    """None when ``path`` opens as a reconstruction, else why not (one line)."""
     from sessions.reconstruction import open_reconstruction
     try:
         open_reconstruction(path).close()
-    except Exception:
-        return False
-    return True
+    except Exception as e:
+        return first_line(e) or type(e).__name__
+    return None
 
 
 def run(args) -> int:
     from capture.cli import CommandError
 
-    if _is_reconstruction(args.session):
+    why = _reconstruction_problem(args.session)
+    if why is None:
         return _run_reconstruction(args)
     if args.meshes or args.gltf or args.params:
+        if str(args.session).endswith(".recon.h5"):   # named as a result: say what is wrong with it
+            raise CommandError(why)
         raise CommandError(f"{args.session} is not a reconstruction (S.recon.h5): --meshes, --gltf "
                            f"and --params export results of 'capture reconstruct'")
     from tqdm import tqdm
