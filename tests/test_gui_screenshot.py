@@ -99,6 +99,9 @@ def test_screenshot_with_opengl_under_xvfb(tmp_path, xvfb_display):
     (["--screenshot", "out.jpg"], ".png"),
     (["--fps", "500"], "--fps"),
     (["--after", "-1", "--screenshot", "x.png"], "--after"),
+    (["--glove", "bogus://x", "--screenshot", "x.png"], "--glove: unknown glove 'bogus://x'"),
+    (["--camera", "bogus", "--screenshot", "x.png"], "--camera: unknown camera 'bogus'"),
+    (["--sessions", "README.md", "--screenshot", "x.png"], "a file, not a folder of sessions"),
 ])
 def test_bad_arguments_are_one_line_errors(tmp_path, args, needle):
     env = dict(os.environ, QT_QPA_PLATFORM="offscreen")

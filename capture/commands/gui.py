@@ -59,6 +59,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args) -> int:
     from capture.cli import CommandError
+    from drivers.errors import first_line
 
     from drivers.oak import OakConfig, oak_config_overrides, oak_settings_for
 
@@ -68,7 +69,18 @@ def run(args) -> int:
     if args.camera:
         oak_settings_for(args.camera, overrides)
     OakConfig(**overrides)                     # bad combinations: one line, before Qt starts
+    from sessions.sources import SOURCES
+
+    for role, spec in (("glove", args.glove), ("camera", args.camera)):
+        if spec:
+            try:                               # a misspelt spec: one line, before Qt starts (a
+                SOURCES.config(spec, role)     # device that is absent is the app's to report)
+            except ValueError as e:
+                raise CommandError(f"--{role}: {first_line(e)}", 2) from None
     from pathlib import Path
+
+    if args.sessions and Path(args.sessions).exists() and not Path(args.sessions).is_dir():
+        raise CommandError(f"--sessions {args.sessions}: a file, not a folder of sessions", 2)
 
     if args.model and not Path(args.model).is_file():
         raise CommandError(f"--model {args.model}: no such checkpoint file")
