@@ -17,6 +17,13 @@ import numpy as np
 
 from .errors import HotFormatError  # noqa: F401  (re-exported from drivers.errors)
 
+FORCE_UNITS_PER_HOT = 1.0e3
+"""Glove calibration force units (N for a force calibration) per HOT normalised-pressure unit:
+HOT 0.012 (the real sample's strongest taxels) -> 12 N. The one conversion between HOT data
+(simulator output, real HOT, the network's and the refinement's inputs) and glove recordings:
+the simulator's sensor writes counts of HOT x this, a recording's calibrated forces are divided
+by it before the network sees them, and replayed HOT forces are served multiplied by it."""
+
 POINTCLOUD_KEYS = ("points", "force", "pc_ply", "normals", "loc", "scale")
 POINTS_KEYS = ("points", "occupancies", "points_obj", "faces", "pc_hand", "mano", "wrist_rot",
                "contact", "tac_verts", "loc", "scale")

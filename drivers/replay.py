@@ -31,7 +31,7 @@ from .camera import DepthFrame, Intrinsics, PointFrame
 from .device import DeviceNotFound, DeviceState, StreamDevice, make_config
 from .glove import GloveFrame
 from .glove_convert import default_calibration
-from .hot import HotFormatError, HotSequence, find_sequences
+from .hot import FORCE_UNITS_PER_HOT, HotFormatError, HotSequence, find_sequences
 
 
 def _check_int(name: str, value, low: int, allow_none: bool = False) -> None:
@@ -76,11 +76,12 @@ class ReplayCameraConfig:
 class ReplayGloveConfig:
     """A replay glove. source, rate_hz (None: a session's recorded timing, 40 Hz for HOT), loop,
     realtime, queue_size: as ReplayCameraConfig; force_scale: factor on a HOT sequence's forces
-    before the inverse calibration."""
+    before the inverse calibration (default ``FORCE_UNITS_PER_HOT``: the newtons a glove would
+    read, so that a recording of the replay reads back the HOT forces, as a real glove's does)."""
 
     source: str
     rate_hz: float | None = None
-    force_scale: float = 1.0
+    force_scale: float = FORCE_UNITS_PER_HOT
     loop: bool = False
     realtime: bool = True
     queue_size: int = 512

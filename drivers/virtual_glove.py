@@ -34,6 +34,7 @@ from .glove_convert import GloveCalibration, default_calibration
 from .glove_layout import GloveLayout, default_layout
 from .glove_patterns import load_to_raw, press_pattern, stamp, wave_pattern
 from .glove_spec import DEFAULT_BAUD, DEFAULT_RATE_HZ, FRAME_BYTES, N_TAXELS, line_rate_bytes_per_s
+from .hot import FORCE_UNITS_PER_HOT
 
 FAULTS = ("noise", "bitflip", "truncate", "text")
 BOOT_LINES = (b"ets Jun  8 2016 00:22:57\r\n", b"Initializing Wi-Fi\r\n",
@@ -50,7 +51,7 @@ class VirtualGloveConfig:
     FAULTS, injected with probability ``fault_rate`` per frame; duration_s / frames: stop after
     that long / that many frames (frames wins; None: run until stopped); baudrate: emulated line
     rate for pacing, bit/s (0 = unlimited); seed: noise and fault seed; hot_force_scale: HOT
-    "normalised pressure" -> calibration force units; stamp: write the frame index into the two
+    "normalised pressure" -> calibration force units (default ``drivers.hot.FORCE_UNITS_PER_HOT``); stamp: write the frame index into the two
     never-connected cells; corrupt_fraction: fraction of frames sent with one byte corrupted
     (header or a sample's high byte, so the frame is certainly rejected and exactly one frame is
     lost on the wire; counted in ``stats.frames_corrupted``; never the first frame after a
@@ -67,7 +68,7 @@ class VirtualGloveConfig:
     frames: int | None = None
     baudrate: int = DEFAULT_BAUD
     seed: int = 0
-    hot_force_scale: float = 1.0
+    hot_force_scale: float = FORCE_UNITS_PER_HOT
     stamp: bool = True
     corrupt_fraction: float = 0.0
     boot_s: float = 0.3

@@ -26,6 +26,7 @@ import numpy as np
 
 from drivers.glove_layout import default_layout
 from drivers.glove_spec import COLS, ROWS
+from drivers.hot import FORCE_UNITS_PER_HOT
 
 from .force_opt import ForceOptConfig
 from .refine_object import DEFORMABLE, ObjectDegradation, degrade
@@ -44,9 +45,7 @@ plasticine, toy deformable; realistic sensor, rich grasps, HOT protocol)."""
 ADC_DEADBAND = 6
 """Counts above the zero-load count a taxel must read to count as pressed (the tare dead band
 of a recording: the ADC noise, 1.5 counts rms, stays below it)."""
-FORCE_UNITS_PER_HOT = 1.0e3
-"""The glove calibration's force units per HOT normalised-pressure unit (recon.sim.simulate
-FORCE_SCALE): the optimiser's M_j are in HOT units, as on the real HOT sample."""
+# the optimiser's M_j are in HOT units, as on the real HOT sample (drivers.hot.FORCE_UNITS_PER_HOT)
 
 ObjectSource = Literal["degraded", "gt"]
 OBJECT_SOURCES: tuple[str, ...] = get_args(ObjectSource)

@@ -37,7 +37,7 @@ from . import format as F
 
 FORMAT_NAME = "vitam-recon"
 FORMAT_MAJOR = 1
-FORMAT_MINOR = 0
+FORMAT_MINOR = 1      # 1.1: `forces` in HOT units for every session (1.0: a recording's calibration units)
 FORMAT_VERSION = f"{FORMAT_MAJOR}.{FORMAT_MINOR}"
 SUFFIX = ".recon.h5"
 

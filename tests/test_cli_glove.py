@@ -143,7 +143,8 @@ def test_emulate_glove_duration_and_replay_of_hot_forces(hot_sample_seq):
     # Frames replay the sequence through the inverse calibration; later frames carry load.
     f = cal.force(np.stack([fr.raw for fr in frames]))
     assert f[..., :23, :46].max() > 0
-    expected = cal.raw_from_force(forces)
+    from drivers.hot import FORCE_UNITS_PER_HOT
+    expected = cal.raw_from_force(forces * FORCE_UNITS_PER_HOT)    # served as a glove's newtons
     from drivers.glove_patterns import read_stamp
 
     i = int(read_stamp(frames[5].raw)) % len(forces)

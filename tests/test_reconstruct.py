@@ -192,6 +192,36 @@ def test_recorded_session_reconstructs(model, tmp_path, tiny_box_sim):
     assert s.status == "skipped" and "normalised" in s.reason
 
 
+def test_recorded_forces_reach_the_network_in_hot_units(tmp_path, session):
+    """A recording's calibrated forces (N) are divided by FORCE_UNITS_PER_HOT before the network
+    and the refinement see them (fed newtons, the votes ran away to kilometres); a HOT import's
+    forces are used as imported."""
+    from drivers.glove_convert import default_calibration
+    from drivers.glove_layout import default_layout
+    from drivers.hot import FORCE_UNITS_PER_HOT
+    from recon.reconstruct.frames import SessionFrames
+    from sessions.writer import SessionWriter, WriterConfig
+
+    lay = default_layout()
+    hot = np.zeros((24, 48))
+    hot.reshape(-1)[lay.flat_index[:40]] = np.linspace(1e-3, 1.2e-2, 40)   # the real sample's range
+    raw = default_calibration().raw_from_force(hot * FORCE_UNITS_PER_HOT)      # what a glove reads
+    p = tmp_path / "rec.h5"
+    w = SessionWriter(p, glove=True, camera_kind="points", points_frame="camera",
+                      config=WriterConfig(swmr=False))
+    w.append_points([np.full((300, 3), [0, 0, 0.5], np.float32)], [10 ** 9], [10 ** 9], [0])
+    w.append_glove(raw[None], [10 ** 9 + 1000], [0])
+    w.close(final={"frames": {"glove": 1, "camera": 1}, "clean": True})
+    with Session(p) as s:
+        assert not s.glove.has_force
+        got = SessionFrames(s, R.fast_config()).forces(0)
+    on = hot > 0
+    assert np.all(np.abs(got[on] - hot[on]) <= 0.1 * hot[on]) and got.max() < 0.02
+    with Session(session) as s:                       # a HOT import: as imported, exactly
+        assert s.glove.has_force
+        np.testing.assert_array_equal(SessionFrames(s, R.fast_config()).forces(0), s.glove.force(0))
+
+
 def test_session_without_glove_or_extrinsics(model, tmp_path):
     p = R.points_session(tmp_path / "nog.h5", frames=2, glove=False)
     s = reconstruct_session(p, None, R.fast_config(), model=model)

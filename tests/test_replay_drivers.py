@@ -40,10 +40,15 @@ def test_replay_hot_camera_and_glove(tmp_path):
         g.start()
         gf = _drain(g)
     assert len(gf) == 4
-    assert np.array_equal(gf[1].raw, calib.raw_from_force(seq[1].force()))
-    # the round trip through the calibration gives the force back up to ADC quantisation
-    f_back = calib.force(gf[1].raw)
-    assert np.abs(f_back - seq[1].force()).max() < 0.01
+    from drivers.hot import FORCE_UNITS_PER_HOT
+    # served as the newtons a glove would read (HOT x FORCE_UNITS_PER_HOT) ...
+    assert np.array_equal(gf[1].raw, calib.raw_from_force(seq[1].force() * FORCE_UNITS_PER_HOT))
+    # ... so the round trip through the calibration gives the HOT force back up to ADC
+    # quantisation (under 10 %, docs/simulator.md) once divided again
+    f_back = calib.force(gf[1].raw) / FORCE_UNITS_PER_HOT
+    f = seq[1].force()
+    on = f > 1e-3
+    assert np.abs(f_back - f).max() < 0.01 and np.all(np.abs(f_back[on] - f[on]) <= 0.1 * f[on])
 
 
 def test_replay_loop_and_root_dir(tmp_path):

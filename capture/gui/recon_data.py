@@ -109,7 +109,7 @@ class ResultData:
 
     def _force_max(self) -> float:
         """The largest taxel force of the frames written so far (the colour scale's top; the
-        forces' own units: calibration units, HOT's for HOT imports); 1 without forces."""
+        forces' unit, HOT pressure: ``recon.reconstruct.frames``); 1 without forces."""
         r = self.recon
         if not r.has_forces or not r.frames:
             return 1.0

@@ -381,7 +381,7 @@ class ReconView(QtWidgets.QWidget):
                 "energies: " + ", ".join(f"{k} {_fmt(e[k], nd=4)}" for k in ENERGY_KEYS),
                 f"contact pairs {diag['pairs']}, {int(contact.sum())} taxels in contact"
                 + ("" if forces is None else
-                   f", total force {float(np.nansum(forces)):.3g} (calibration units; colour "
+                   f", total force {float(np.nansum(forces)):.3g} (HOT units; colour "
                    f"scale 0..{d.force_max:.3g})"),
                 f"network {_fmt(diag['net_ms'], ' ms', 0)}, refinement "
                 f"{_fmt(diag['refine_ms'], ' ms', 0)} ({diag['iterations']} iterations)"]

@@ -1,8 +1,10 @@
 """The input stage: a session's synchronised pairs <P_t, M_t> as the pipeline consumes them.
 
 For each camera frame: the nearest glove frame (the session's stored time offset and drift,
-``Session.pair_indices``), its forces through the session's calibration snapshot (drift
-correction as stored; HOT imports: the imported force), and the points in metres:
+``Session.pair_indices``), its forces in HOT pressure units, the unit the network was trained
+in and the refinement is tuned in (a recording's forces through the session's calibration
+snapshot, drift correction as stored, divided by ``drivers.hot.FORCE_UNITS_PER_HOT``; HOT
+imports: the imported force as it is), and the points in metres:
 
 - world frame (``T_world_camera`` stored in the session) cropped to ``workspace_world``;
 - camera frame when the session has no extrinsics (a warning), cropped to ``workspace_camera``;
@@ -18,6 +20,7 @@ import numpy as np
 
 from drivers.errors import SessionFormatError
 from drivers.glove_layout import default_layout
+from drivers.hot import FORCE_UNITS_PER_HOT
 from drivers.pointcloud import box_mask
 
 from .config import ReconstructConfig
@@ -135,10 +138,14 @@ class SessionFrames:
         return p[in_box(p, lo, hi)]
 
     def forces(self, glove_index: int) -> np.ndarray | None:
-        """(24, 48) calibrated force of a glove frame, or None (-1: no glove)."""
+        """(24, 48) force of a glove frame in HOT pressure units, or None (-1: no glove).
+        A recording's calibrated forces (N) are divided by ``FORCE_UNITS_PER_HOT``: fed as
+        they are, a glove's newtons are a thousand times the network's inputs and the hand
+        votes run away."""
         if glove_index < 0:
             return None
-        return np.asarray(self.s.glove.force(int(glove_index)), np.float64)
+        f = np.asarray(self.s.glove.force(int(glove_index)), np.float64)
+        return f if self.s.glove.has_force else f / FORCE_UNITS_PER_HOT
 
     def taxel_forces(self, forces: np.ndarray | None) -> np.ndarray | None:
         """(T,) per-taxel force in layout order."""

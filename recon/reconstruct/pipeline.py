@@ -227,8 +227,8 @@ class Reconstructor:
 
     def frame(self, points_world, forces=None) -> FrameResult:
         """One frame: ``points_world`` (n, 3) metres (world frame, or the camera frame without
-        extrinsics), ``forces`` (24, 48) calibrated or None (no glove: the contact classifier
-        and ``fixed`` refinement)."""
+        extrinsics), ``forces`` (24, 48) in HOT units (``SessionFrames.forces``) or None (no
+        glove: the contact classifier and ``fixed`` refinement)."""
         pred = self.model.tracker.step(points_world, forces)
         mode = self.config.refine if forces is not None or self.config.refine == "off" else "fixed"
         pose, trans, fit_ms = fit_chunk(self.model, [pred], [points_world], self.config)

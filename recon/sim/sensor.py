@@ -39,6 +39,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from drivers.glove_spec import ADC_MAX, COLS, ROWS
+from drivers.hot import FORCE_UNITS_PER_HOT
 
 SENSORS = ("realistic", "ideal")
 
@@ -285,7 +286,7 @@ def from_raw(raw: np.ndarray, calibration, scale: float, deadband: int, connecte
 
 
 def measure(pressure_hot: np.ndarray, glove: GloveState, cfg: SensorConfig,
-            rng: np.random.Generator, layout, calibration=None, scale: float = 1.0e3
+            rng: np.random.Generator, layout, calibration=None, scale: float = FORCE_UNITS_PER_HOT
             ) -> tuple[np.ndarray, np.ndarray]:
     """The realistic sensor on one sequence: true HOT pressures (F, T) at the (misregistered)
     taxels -> (force (F, T) HOT units as read back through the calibration, raw (F, ROWS, COLS)

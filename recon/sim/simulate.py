@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from drivers.hot import FORCE_UNITS_PER_HOT
+
 from . import contact as C
 from .deform import ObjectState, contact_modulus, hertz_depth, object_share
 from .grasp import FINGERS, GRASPS, GraspPlan, HandRig, _ease, axis_angle_to_matrix, \
@@ -27,10 +29,11 @@ from .grasp import FINGERS, GRASPS, GraspPlan, HandRig, _ease, axis_angle_to_mat
 from .objects import SimObject
 from .sensor import SensorConfig
 
-FORCE_SCALE = 1.0e3
-"""Calibration force units per HOT normalised-pressure unit: HOT 0.015 -> 15 units, just below
-the weakest block's saturation (f_max 18) of the default calibration, several hundred ADC counts
-above the zero-load reading for typical taxels (replay error < 10 %)."""
+FORCE_SCALE = FORCE_UNITS_PER_HOT
+"""Calibration force units per HOT normalised-pressure unit (``drivers.hot.FORCE_UNITS_PER_HOT``):
+HOT 0.015 -> 15 units, just below the weakest block's saturation (f_max 18) of the default
+calibration, several hundred ADC counts above the zero-load reading for typical taxels (replay
+error < 10 %)."""
 FORCE_THRESHOLD = 2e-4
 FORCE_NOISE = 0.05
 ADC_NOISE = 1.5
