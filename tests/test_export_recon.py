@@ -104,3 +104,42 @@ def test_hot_layout_predictions(result, tmp_path, tiny_box_sim):
                 assert np.array_equal(pts["faces"], of)
     # a session file is refused for reconstruction-only exports, with one line
     assert main(["export", str(R.sessions_of(tiny_box_sim)[1]), "--gltf", str(tmp_path / "x.glb")]) == 1
+
+
+def test_a_partial_range_exports_under_its_source_frames(tiny_box_sim, tmp_path, capsys):
+    """A result of camera frame 1 only writes its HOT frame named as the source's (the predictions
+    line up with the source's ground truth), in the source's split, and meshes named by the
+    camera frame index; a moved source is named in the error."""
+    import shutil
+
+    from drivers.hot import HotSequence, find_sequences
+    from recon.reconstruct import reconstruct_session
+
+    def splits(class_dir):
+        return {k: (class_dir / f"{k}.lst").read_text().split() for k in ("train", "val", "test")}
+
+    src = R.sessions_of(tiny_box_sim)[0]
+    sess = tmp_path / "s.h5"
+    shutil.copy(src, sess)
+    summ = reconstruct_session(sess, tmp_path, R.fast_config(frames=(1, 2)), model=R.model())
+    assert summ.status == "done" and summ.frames == 1, summ.reason
+    assert main(["export", str(summ.out), "--hot", str(tmp_path / "hot")]) == 0
+    out_seq = next((tmp_path / "hot").glob("*/*/Sequence*/Depth*"))
+    rel = out_seq.relative_to(tmp_path / "hot")
+    src_seq = next(p for p in find_sequences(tiny_box_sim) if str(p).endswith(str(rel)))
+    out_frames, src_frames = HotSequence(out_seq).frames, HotSequence(src_seq).frames[1:2]
+    assert [f.path.name for f in out_frames] == [f.path.name for f in src_frames]
+    for fo, fs in zip(out_frames, src_frames):
+        assert np.allclose(fo.pointcloud()["points"], fs.pointcloud()["points"])
+    name = f"{out_seq.parents[1].name}-{out_seq.parent.name}-{out_seq.name}"
+    want = {k for k, v in splits(src_seq.parents[2]).items() if name in v}
+    assert {k for k, v in splits(out_seq.parents[2]).items() if name in v} == want
+    assert main(["export", str(summ.out), "--meshes", str(tmp_path / "m")]) == 0
+    assert sorted(p.name for p in (tmp_path / "m").glob("hand_*")) == ["hand_000001.ply"]
+    capsys.readouterr()
+    sess.rename(tmp_path / "moved.h5")
+    assert main(["export", str(summ.out), "--hot", str(tmp_path / "hot2")]) == 1
+    err = capsys.readouterr().err
+    assert "is not there (moved?); give it with --session PATH" in err, err
+    assert main(["export", str(summ.out), "--hot", str(tmp_path / "hot2"),
+                 "--session", str(tmp_path / "moved.h5")]) == 0

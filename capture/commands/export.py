@@ -3,6 +3,7 @@ glTF, hand parameters or HOT-layout predictions."""
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from drivers.errors import first_line
 
@@ -129,6 +130,9 @@ def _run_reconstruction(args) -> int:
                     src = args.source_session or r.source.get("path")
                     if not src:
                         raise CommandError(f"{args.session} names no source session; give --session")
+                    if not args.source_session and not Path(src).is_file():
+                        raise CommandError(f"the result's source session {src} is not there (moved?); "
+                                           f"give it with --session PATH")
                     with Session(src) as s:
                         out = X.export_hot(r, s, args.hot, refined, progress=bar.update)
     except (SessionFormatError, ValueError, FileExistsError, OSError) as e:

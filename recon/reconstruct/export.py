@@ -33,8 +33,9 @@ def _frames(r: Reconstruction, frames) -> list[int]:
 # ---- meshes ------------------------------------------------------------------------------------
 def export_meshes(r: Reconstruction, out_dir, fmt: str = "ply", refined: bool = True,
                   frames=None, progress: Callable[[int], None] | None = None) -> list[Path]:
-    """``out_dir/hand_NNNNNN.<fmt>`` and ``object_NNNNNN.<fmt>`` per frame (trimesh; PLY
-    binary or OBJ); an empty object mesh writes no file. Returns the files written."""
+    """``out_dir/hand_NNNNNN.<fmt>`` and ``object_NNNNNN.<fmt>`` per frame, NNNNNN the session's
+    camera frame index (trimesh; PLY binary or OBJ); an empty object mesh writes no file.
+    Returns the files written."""
     import trimesh
 
     if fmt not in ("ply", "obj"):
@@ -51,7 +52,7 @@ def export_meshes(r: Reconstruction, out_dir, fmt: str = "ply", refined: bool = 
             parts.append(("object", v, f))
         for name, v, f in parts:
             m = trimesh.Trimesh(np.asarray(v, np.float64), np.asarray(f, np.int64), process=False)
-            p = out / f"{name}_{i:06d}.{fmt}"
+            p = out / f"{name}_{int(r.camera_index[i]):06d}.{fmt}"
             m.export(p)
             written.append(p)
         if progress:
@@ -111,11 +112,11 @@ def export_gltf(r: Reconstruction, path, refined: bool = True, frames=None, fps:
         for name, v, f, mat in parts:
             pos = add(np.asarray(v, np.float32).reshape(-1, 3), 34962, FLOAT, "VEC3", minmax=True)
             ind = add(np.asarray(f, np.uint32), 34963, UINT, "SCALAR")
-            meshes.append({"name": f"{name}_{i:06d}", "primitives": [
+            meshes.append({"name": f"{name}_{int(r.camera_index[i]):06d}", "primitives": [
                 {"attributes": {"POSITION": pos}, "indices": ind, "material": mat}]})
-            nodes.append({"name": f"{name}_{i:06d}", "mesh": len(meshes) - 1})
+            nodes.append({"name": f"{name}_{int(r.camera_index[i]):06d}", "mesh": len(meshes) - 1})
             kids.append(len(nodes) - 1)
-        nodes.append({"name": f"frame_{i:06d}", "children": kids,
+        nodes.append({"name": f"frame_{int(r.camera_index[i]):06d}", "children": kids,
                       "scale": [1.0, 1.0, 1.0] if k == 0 else [0.0, 0.0, 0.0]})
         frame_nodes.append(len(nodes) - 1)
         if progress:
@@ -242,6 +243,10 @@ def export_hot(r: Reconstruction, session, root, refined: bool = True,
     if seq_dir.exists() and any(seq_dir.iterdir()):
         raise FileExistsError(f"{seq_dir} exists and is not empty")
     n = lambda p: ((np.asarray(p, np.float64) - c) / s)   # noqa: E731
+    # each prediction under its source frame's name (a HOT import's own frame numbers, else the
+    # camera frame + 1), so that a partial result lines up with the source's ground truth
+    numbers = (np.asarray(session.f["hot"]["frame_number"][:], np.int64)
+               if "hot" in session.f and "frame_number" in session.f["hot"] else None)
     params = r.hand_params(refined)
     rows = world_params_to_hot(params["pose"], params["trans"])
     for i in range(r.frames):
@@ -255,12 +260,14 @@ def export_hot(r: Reconstruction, session, root, refined: bool = True,
         rw = rows[i].copy()
         # HOT's hand: world = R_fix @ model(rows 1-16) + row 0; our hand is model(pose) + trans,
         # which world_params_to_hot maps exactly (the wrist is the model's origin)
-        points = {"mano": rw, "pc_hand": n(h.vertices).astype(np.float32)}
+        points = {"mano": rw, "pc_hand": n(h.vertices)}
         if len(f):
             points.update(points_obj=n(v).astype(np.float32), faces=np.asarray(f, np.int32))
-        write_frame(seq_dir / f"Frame{i + 1:03d}", pc, points)
+        number = int(numbers[ci]) if numbers is not None else ci + 1
+        write_frame(seq_dir / f"Frame{number:03d}", pc, points)
         if progress:
             progress(1)
     name = f"{obj}-{seq_dir.parent.name}-{seq_dir.name}"
-    write_splits(seq_dir.parent.parent.parent, {"test": [name]})
+    split = str(meta.get("split") or "test")       # the source's split, so the lists agree
+    write_splits(seq_dir.parent.parent.parent, {split if split in ("train", "val", "test") else "test": [name]})
     return seq_dir
