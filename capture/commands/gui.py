@@ -60,7 +60,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     from capture.cli import CommandError
     from drivers.errors import first_line
-
     from drivers.oak import OakConfig, oak_config_overrides, oak_settings_for
 
     if args.screenshot and not args.screenshot.lower().endswith(".png"):

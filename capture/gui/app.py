@@ -23,6 +23,7 @@ QDockWidget::title { padding: 4px 8px; font-weight: 600; }
 
 
 SCREENSHOT_WAIT_S = 30.0   # longest wait for the devices' first frames before a screenshot
+CLOSE_TASKS_WAIT_S = 15.0  # longest wait at exit for background tasks (the torch warm-up)
 
 
 class NoDisplayError(RuntimeError):
@@ -119,7 +120,25 @@ def run_app(demo: bool = False, screenshot: str | None = None, after: float = 2.
         result = schedule_screenshot(app, win, Path(screenshot), after,
                                      ready=lambda: devices_ready(win, wanted))
     code = app.exec()
+    dispose_window(app, win)
     return result["code"] or int(code or 0)
+
+
+def dispose_window(app, win) -> None:
+    """After the event loop: wait (bounded) for background tasks still running, then destroy
+    the window and its widgets while Python is fully alive. Left to PySide's exit clean-up,
+    pyqtgraph items are destroyed during interpreter shutdown, whose Python overrides then
+    crash it (a segfault after quitting soon after the Reconstruction tab was shown)."""
+    import shiboken6
+    from PySide6 import QtCore
+
+    from .workers import shutdown_tasks
+
+    shutdown_tasks(CLOSE_TASKS_WAIT_S)
+    if shiboken6.isValid(win):
+        shiboken6.delete(win)
+    app.sendPostedEvents(None, QtCore.QEvent.Type.DeferredDelete.value)
+    app.processEvents()
 
 
 def wanted_devices(demo: bool, glove: str | None, camera: str | None) -> list[str]:

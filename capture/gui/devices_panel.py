@@ -183,6 +183,7 @@ class DeviceHub(QtCore.QObject):
             self.error.emit("Glove", f"Could not connect the glove on {spec!r}:\n{msg}")
 
         t = run_in_background(work, done, failed, name="open-glove")
+        t.on_dropped = lambda g: g.close()   # opened after the window closed
         self.tasks.append(t)
         return t
 
@@ -223,6 +224,7 @@ class DeviceHub(QtCore.QObject):
             self.error.emit("Camera", f"Could not open the camera {spec!r}:\n{msg}")
 
         t = run_in_background(work, done, failed, name="open-camera")
+        t.on_dropped = lambda cam: cam.close()
         self.tasks.append(t)
         return t
 

@@ -20,7 +20,11 @@ from .recon_view import ReconView
 from .recording_panel import RecordingPanel
 from .session_browser import PlaybackBar, SessionBrowser
 from .tactile_view import TactileView
-from .workers import FrameSource, LiveSource, RefreshClock, ViewFrame
+from .workers import FrameSource, LiveSource, RefreshClock, ViewFrame, shutdown_tasks
+
+CLOSE_TASKS_WAIT_S = 15.0
+"""Longest wait at close for background tasks still running (the reconstruction warm-up's
+torch import among them): a thread still importing while Python exits can crash it."""
 
 DEFAULT_REFRESH_HZ = 30.0
 
@@ -87,6 +91,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.recording = RecordingPanel(self)
         self.recording.error.connect(self.show_error)
         self.recording.stopped.connect(lambda path: self.browser.refresh())
+        self.browser.active_paths = self._files_being_written
         # Near-live follows the file being written (the recorder's .partial, SWMR).
         self.recording.started.connect(self._recording_started)
         self.recording.stopped.connect(lambda path: self.recon.nearlive_stop())
@@ -209,6 +214,15 @@ class MainWindow(QtWidgets.QMainWindow):
         """Show a session's reconstruction (a session or a .recon.h5) in its tab."""
         self.recon.open(path, on_done=lambda data: self.tabs.setCurrentWidget(self.recon))
 
+    def _files_being_written(self) -> list[str]:
+        rec = self.recording.recorder
+        if rec is None:
+            return []
+        try:
+            return [str(rec.status().path)]
+        except Exception:
+            return []
+
     def _recording_started(self, final_path: str) -> None:
         rec = self.recording.recorder
         if rec is None or not self.recon.nearlive_check.isChecked():
@@ -268,10 +282,14 @@ class MainWindow(QtWidgets.QMainWindow):
         self.clock.stop()
         self.status_timer.stop()
         self.recording.shutdown()
+        # The devices go before the children: nothing reads them any more, and left open while
+        # the children end they would only log dropped frames.
+        self.hub.close()
         self.recon.shutdown()
         self.playback.close_source()
-        self.hub.close()
         self.devices.shutdown()
+        # Late results are dropped (no signal to the destroyed widgets), then wait for the threads.
+        shutdown_tasks(CLOSE_TASKS_WAIT_S)
         super().closeEvent(event)
 
 

@@ -110,8 +110,8 @@ def run_app_on_tab(tab: str = "views", demo: bool = False, screenshot: str | Non
     Reconstruction tab shows at start. Returns the exit code."""
     import os
 
-    from .app import (SCREENSHOT_WAIT_S, devices_ready, make_app, needs_offscreen, open_window,
-                      schedule_screenshot, wanted_devices)
+    from .app import (SCREENSHOT_WAIT_S, devices_ready, dispose_window, make_app, needs_offscreen,
+                      open_window, schedule_screenshot, wanted_devices)
 
     if tab not in TABS:
         raise ValueError(f"--tab must be one of {', '.join(TABS)}")
@@ -167,4 +167,5 @@ def run_app_on_tab(tab: str = "views", demo: bool = False, screenshot: str | Non
                                      wait_s=RECON_WAIT_S if wait_recon else SCREENSHOT_WAIT_S,
                                      describe=describe, check=check)
     code = app.exec()
+    dispose_window(app, win)
     return result["code"] or int(code or 0)

@@ -125,11 +125,29 @@ class ProcessJob(QtCore.QObject):
         return not self.process.is_alive()
 
     def shutdown(self, timeout: float = 5.0) -> None:
-        """Stop the child, wait up to ``timeout`` s, then kill it (the app is closing)."""
+        """Stop the child, wait up to ``timeout`` s, then kill it (the app is closing).
+
+        The queue is drained (messages discarded) while waiting: a child whose unread messages
+        fill the pipe blocks in its queue's feeder thread at exit and would never end."""
+        import time
+
         self.timer.stop()
         self.stop()
-        self.process.join(timeout)
+        deadline = time.monotonic() + timeout
+        while self.process.is_alive() and time.monotonic() < deadline:
+            self._discard_queued()
+            self.process.join(0.02)
         if self.process.is_alive():
             self.process.kill()
             self.process.join(2.0)
+        self._discard_queued()
         self._done = True
+
+    def _discard_queued(self, max_messages: int = 1000) -> None:
+        for _ in range(max_messages):
+            try:
+                self.queue.get_nowait()
+            except (_queue.Empty, EOFError, OSError, ValueError):
+                return
+            except Exception:   # a message that cannot be unpickled any more
+                continue

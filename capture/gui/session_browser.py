@@ -28,6 +28,8 @@ from .workers import FrameSource, ViewFrame, run_in_background
 
 SPEEDS = (0.1, 0.25, 0.5, 1.0, 2.0, 4.0)
 SESSION_GLOBS = ("*.h5", "*.hdf5", "*.h5.partial")
+INTERRUPTED = "interrupted (repair with 'capture validate --repair')"
+"""State shown for a ``.partial`` left "recording" by a recorder that was killed."""
 
 
 def list_sessions(folder: str | Path) -> list[dict]:
@@ -132,6 +134,23 @@ class PlaybackSource(FrameSource):
         t = self.t0_ns + int(round(position_s * 1e9))
         i = int(np.searchsorted(times, t, side="right")) - 1
         return max(i, 0)
+
+    def step_times(self) -> np.ndarray:
+        """The frames the |<-/->| buttons step through: the glove's, the camera's in a
+        camera-only session."""
+        return self.glove_t if len(self.glove_t) else self.camera_t
+
+    def step(self, n: int) -> int | None:
+        """Move ``n`` frames of ``step_times()`` from the position, landing exactly on that
+        frame's time (by index: no rounding to the slider's unit). Returns the new index."""
+        times = self.step_times()
+        if not len(times):
+            return None
+        t = self.t0_ns + int(round(self.position_s * 1e9))
+        i = int(np.searchsorted(times, t, side="right")) - 1   # -1: before the first frame
+        j = min(max(i + int(n), 0), len(times) - 1)
+        self.seek((int(times[j]) - self.t0_ns) / 1e9)
+        return j
 
     def glove_index(self, position_s: float | None = None) -> int | None:
         return self.index_at(self.glove_t, self.position_s if position_s is None else position_s)
@@ -278,10 +297,10 @@ class PlaybackBar(QtWidgets.QWidget):
         self.play_button.setCheckable(True)
         self.play_button.toggled.connect(self._play_toggled)
         self.prev_button = QtWidgets.QToolButton(text="\u25c0|")
-        self.prev_button.setToolTip("Previous glove frame")
+        self.prev_button.setToolTip("Previous glove frame (camera frame without a glove)")
         self.prev_button.clicked.connect(lambda: self.step(-1))
         self.next_button = QtWidgets.QToolButton(text="|\u25b6")
-        self.next_button.setToolTip("Next glove frame")
+        self.next_button.setToolTip("Next glove frame (camera frame without a glove)")
         self.next_button.clicked.connect(lambda: self.step(+1))
         self.slider = QtWidgets.QSlider(QtCore.Qt.Orientation.Horizontal)
         self.slider.setRange(0, 0)
@@ -369,11 +388,14 @@ class PlaybackBar(QtWidgets.QWidget):
         self.slider.setValue(int(round(position_s * self.SLIDER_STEPS_PER_S)))
 
     def step(self, n: int) -> None:
+        """``n`` frames on (glove frames; camera frames in a camera-only session). The source
+        moves by frame index and the slider only follows: seeking through its 1 ms unit would
+        round the target below the frame's time and find the previous frame again."""
         src = self.source
-        if src is None or not len(src.glove_t):
+        if src is None or src.step(n) is None:
             return
-        gi = min(max((src.glove_index() or 0) + n, 0), len(src.glove_t) - 1)
-        self.seek((int(src.glove_t[gi]) - src.t0_ns) / 1e9)
+        self.window.refresh()
+        self.sync_from_source()
 
     def sync_from_source(self) -> None:
         """Called after each view refresh: move the slider with the playing position."""
@@ -448,6 +470,10 @@ class SessionBrowser(QtWidgets.QWidget):
         lay.addLayout(bottom)
         self.summaries: list[dict] = []
         self._task = None
+        self._generation = 0
+        self.active_paths = lambda: ()
+        """Callable: the session files this app is writing now (their State stays
+        "recording"); the main window points it at the recorder."""
 
     def _browse(self) -> None:
         d = QtWidgets.QFileDialog.getExistingDirectory(self, "Session folder", self.folder.text())
@@ -462,14 +488,46 @@ class SessionBrowser(QtWidgets.QWidget):
             self.open_requested.emit(path)
 
     def refresh(self):
+        """List the folder in the background. Each refresh is numbered: a listing that comes
+        back after a newer refresh was asked for (another folder, say) is ignored."""
         folder = self.folder.text().strip()
+        self._generation += 1
+        gen = self._generation
         self.status.setText(f"reading {folder} \u2026")
-        self._task = run_in_background(lambda task: list_sessions(folder), self._fill,
-                                       lambda msg: self.error.emit("Sessions", msg),
-                                       name="list-sessions")
+
+        # (the result carries its tag: the slot stays a method of this widget, so it runs in
+        # the GUI thread)
+        self._task = run_in_background(lambda task: (gen, folder, list_sessions(folder)),
+                                       self._listed, self._list_failed, name="list-sessions")
+        self._task.tag = gen
         return self._task
 
-    def _fill(self, summaries: list[dict]) -> None:
+    def _listed(self, result) -> None:
+        gen, folder, summaries = result
+        self._fill(summaries, folder, gen)
+
+    def _list_failed(self, msg: str) -> None:
+        if self._task is None or getattr(self._task, "tag", None) == self._generation:
+            self.error.emit("Sessions", msg)
+
+    def _state_text(self, d: dict) -> str:
+        """The State column: a ``.partial`` still "recording" that this app is not writing was
+        interrupted (the recorder was killed) and needs a repair."""
+        state = d.get("state", "")
+        if state == "recording":
+            try:
+                active = {Path(p).resolve() for p in (self.active_paths() or ())}
+            except Exception:
+                active = set()
+            if Path(d["path"]).resolve() not in active:
+                return INTERRUPTED
+        return state
+
+    def _fill(self, summaries: list[dict], folder: str | None = None, gen: int | None = None) -> None:
+        if gen is not None and gen != self._generation:
+            return                              # a newer refresh is under way
+        if folder is None:
+            folder = self.folder.text().strip()
         self.summaries = summaries
         self.table.clear()
         for d in summaries:
@@ -484,17 +542,22 @@ class SessionBrowser(QtWidgets.QWidget):
                 g, c = st.get("glove", {}), st.get("camera", {})
                 meta = d.get("metadata", {}) or {}
                 cam = f"{c.get('frames', 0)} {c.get('kind', '')}".strip() if c else "-"
+                state = self._state_text(d)
                 item = QtWidgets.QTreeWidgetItem([
-                    p.name, d.get("state", ""), f"{d.get('duration_s', 0.0):.1f} s",
+                    p.name, state, f"{d.get('duration_s', 0.0):.1f} s",
                     str(g.get("frames", "-")) if g else "-", cam, str(meta.get("subject", "")),
                     str(meta.get("object", "")), str(meta.get("task", "")),
                     f"{d.get('file_bytes', 0) / 1e6:.1f} MB", str(d.get("created_utc", ""))[:19],
                     d.get("reconstruction", "")])
+                if state == INTERRUPTED:
+                    item.setForeground(1, QtCore.Qt.GlobalColor.darkYellow)
+                    item.setToolTip(1, "The recording was interrupted (the recorder was killed); "
+                                       "`capture validate --repair FILE` recovers its frames")
             item.setData(0, QtCore.Qt.ItemDataRole.UserRole, d)
             self.table.addTopLevelItem(item)
         for i in range(len(self.COLUMNS)):
             self.table.resizeColumnToContents(i)
-        self.status.setText(f"{len(summaries)} session(s) in {self.folder.text()}")
+        self.status.setText(f"{len(summaries)} session(s) in {folder}")
 
     def _show_details(self, item, _prev=None) -> None:
         if item is None:

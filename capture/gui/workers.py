@@ -47,6 +47,8 @@ class BackgroundTask:
         self._cancel = threading.Event()
         self._thread = threading.Thread(target=self._main, name=name, daemon=True)
         self.finished = threading.Event()
+        self.detached = threading.Event()   # set when the app closes: the result is dropped
+        self.on_dropped: Callable[[Any], None] | None = None   # gets a dropped result (close it)
 
     def start(self) -> "BackgroundTask":
         BackgroundTask._live.add(self)
@@ -64,7 +66,11 @@ class BackgroundTask:
         return self._cancel.is_set()
 
     def report(self, fraction: float) -> None:
-        self.signals.progress.emit(float(fraction))
+        try:
+            if not self.detached.is_set():
+                self.signals.progress.emit(float(fraction))
+        except RuntimeError:   # the app is gone
+            pass
 
     def wait(self, timeout: float | None = None) -> bool:
         return self.finished.wait(timeout)
@@ -76,15 +82,54 @@ class BackgroundTask:
             msg = first_line(e)
             if not isinstance(e, (OSError, ValueError, LookupError, TimeoutError, RuntimeError)):
                 msg = f"{type(e).__name__}: {msg}"
-                traceback.print_exc()
-            self.finished.set()
-            self.signals.failed.emit(msg)
+                if not self.detached.is_set():
+                    traceback.print_exc()
+            self._deliver(self.signals.failed, msg)
         else:
+            self._deliver(self.signals.done, result)
+
+    def _deliver(self, signal, value) -> None:
+        """Emit the result, unless the app is closing (its receivers are being destroyed):
+        a late completion is then dropped silently (``on_dropped`` gets a dropped result)."""
+        try:
+            if not self.detached.is_set():
+                try:
+                    signal.emit(value)
+                    return
+                except RuntimeError:   # "Signal source has been deleted": the app is gone
+                    pass
+            if signal is self.signals.done and self.on_dropped is not None:
+                try:
+                    self.on_dropped(value)
+                except Exception:
+                    pass
+        finally:
             self.finished.set()
-            self.signals.done.emit(result)
 
     def _forget(self, *_):
         BackgroundTask._live.discard(self)
+
+
+def shutdown_tasks(timeout: float = 10.0) -> bool:
+    """The app is closing: drop every pending task's result (no signal reaches the destroyed
+    window), ask them to cancel and wait up to ``timeout`` seconds in all for their threads,
+    so none runs on (e.g. in the middle of importing torch) while the interpreter shuts down.
+    True when every task has ended."""
+    tasks = list(BackgroundTask._live)
+    for t in tasks:
+        t.detached.set()
+        t.cancel()
+    deadline = time.monotonic() + max(0.0, timeout)
+    ok = True
+    for t in tasks:
+        if t._thread.ident is None:
+            continue
+        t._thread.join(max(0.0, deadline - time.monotonic()))
+        if t._thread.is_alive():
+            ok = False
+        else:
+            BackgroundTask._live.discard(t)
+    return ok
 
 
 def run_in_background(fn: Callable[[BackgroundTask], Any], on_done: Callable[[Any], None] | None = None,
