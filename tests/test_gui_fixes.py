@@ -205,10 +205,18 @@ def test_killed_recording_is_listed_as_interrupted(qtbot, window, tmp_path):
         def status(self):
             return type("S", (), {"path": str(part)})()
 
+    # the window tells the browser which file its recorder writes (checked without running the
+    # event loop: the recording panel's poll would read the stand-in's other fields)
+    assert b.active_paths == window._files_being_written
     window.recording.recorder = Writing()
+    try:
+        assert window._files_being_written() == [str(part)]
+    finally:
+        window.recording.recorder = None
+    b.active_paths = lambda: [str(part)]
     try:
         b.refresh()
         qtbot.waitUntil(lambda: b.table.topLevelItem(0) is not None
                         and b.table.topLevelItem(0).text(1) == "recording", timeout=5000)
     finally:
-        window.recording.recorder = None
+        b.active_paths = window._files_being_written
