@@ -23,7 +23,6 @@ QDockWidget::title { padding: 4px 8px; font-weight: 600; }
 
 
 SCREENSHOT_WAIT_S = 30.0   # longest wait for the devices' first frames before a screenshot
-CLOSE_TASKS_WAIT_S = 15.0  # longest wait at exit for background tasks (the torch warm-up)
 
 
 class NoDisplayError(RuntimeError):
@@ -134,7 +133,7 @@ def dispose_window(app, win) -> None:
 
     from .workers import shutdown_tasks
 
-    shutdown_tasks(CLOSE_TASKS_WAIT_S)
+    shutdown_tasks()
     if shiboken6.isValid(win):
         shiboken6.delete(win)
     app.sendPostedEvents(None, QtCore.QEvent.Type.DeferredDelete.value)

@@ -22,10 +22,6 @@ from .session_browser import PlaybackBar, SessionBrowser
 from .tactile_view import TactileView
 from .workers import FrameSource, LiveSource, RefreshClock, ViewFrame, shutdown_tasks
 
-CLOSE_TASKS_WAIT_S = 15.0
-"""Longest wait at close for background tasks still running (the reconstruction warm-up's
-torch import among them): a thread still importing while Python exits can crash it."""
-
 DEFAULT_REFRESH_HZ = 30.0
 
 
@@ -289,7 +285,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.playback.close_source()
         self.devices.shutdown()
         # Late results are dropped (no signal to the destroyed widgets), then wait for the threads.
-        shutdown_tasks(CLOSE_TASKS_WAIT_S)
+        shutdown_tasks()
         super().closeEvent(event)
 
 

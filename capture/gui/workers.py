@@ -110,7 +110,12 @@ class BackgroundTask:
         BackgroundTask._live.discard(self)
 
 
-def shutdown_tasks(timeout: float = 10.0) -> bool:
+CLOSE_TASKS_WAIT_S = 15.0
+"""Longest wait at close for background tasks still running (the reconstruction warm-up's
+torch import among them): a thread still importing while Python exits can crash it."""
+
+
+def shutdown_tasks(timeout: float = CLOSE_TASKS_WAIT_S) -> bool:
     """The app is closing: drop every pending task's result (no signal reaches the destroyed
     window), ask them to cancel and wait up to ``timeout`` seconds in all for their threads,
     so none runs on (e.g. in the middle of importing torch) while the interpreter shuts down.
