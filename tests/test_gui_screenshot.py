@@ -39,6 +39,19 @@ def test_screenshot_offscreen_demo(tmp_path):
     assert "2-D projection" in p.stdout
 
 
+def test_screenshot_with_an_absent_device_exits_1_and_says_why(tmp_path):
+    """The picture is still saved, but it does not show what was asked for: exit 1, one line
+    naming the device and the app's reason (without --screenshot the app itself reports it)."""
+    out = tmp_path / "shot.png"
+    env = dict(os.environ, QT_QPA_PLATFORM="offscreen")
+    p = _capture(["gui", "--glove", "/dev/ttyNOPE9", "--screenshot", str(out), "--after", "0.2",
+                  "--sessions", str(tmp_path)], env=env)
+    assert p.returncode == 1, p.stdout + p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if "capture gui: error" in ln]
+    assert len(lines) == 1 and "requested glove did not connect" in lines[0] and "ttyNOPE9" in lines[0]
+    assert "Traceback" not in p.stderr and out.exists()
+
+
 def test_screenshot_without_display_falls_back_to_offscreen(tmp_path):
     out = tmp_path / "shot.png"
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "QT_QPA_PLATFORM")}

@@ -116,8 +116,10 @@ def run_app(demo: bool = False, screenshot: str | None = None, after: float = 2.
     result = {"code": 0}
     if screenshot:
         wanted = wanted_devices(demo, glove, camera)
+        errors = device_errors(win)
         result = schedule_screenshot(app, win, Path(screenshot), after,
-                                     ready=lambda: devices_ready(win, wanted))
+                                     ready=lambda: devices_ready(win, wanted),
+                                     check=lambda: devices_connected(win, wanted, errors))
     code = app.exec()
     dispose_window(app, win)
     return result["code"] or int(code or 0)
@@ -153,6 +155,28 @@ def devices_ready(win, wanted: list[str]) -> bool:
         if win.hub.pending[k] or (dev is not None and dev.latest() is None):
             return False
     return True
+
+
+def device_errors(win) -> dict:
+    """{"glove"|"camera": the last line of the app's connection error}, kept up to date."""
+    errors: dict[str, str] = {}
+    win.hub.error.connect(lambda title, text: errors.__setitem__(
+        title.lower(), (text.strip().splitlines() or [""])[-1]))
+    return errors
+
+
+def devices_connected(win, wanted: list[str], errors: dict | None = None) -> bool:
+    """Every wanted device is connected; else one line on stderr per device that is not (a
+    ``--screenshot`` run then exits 1: the picture would not show what was asked for).
+    ``errors``: from ``device_errors``, to say why."""
+    ok = True
+    for k in wanted:
+        if getattr(win.hub, k) is None:
+            why = (errors or {}).get(k)
+            print(f"capture gui: error: the requested {k} did not connect"
+                  + (f": {why}" if why else ""), file=sys.stderr)
+            ok = False
+    return ok
 
 
 def schedule_screenshot(app, win, out: Path, after: float, *, ready,

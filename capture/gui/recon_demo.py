@@ -110,8 +110,9 @@ def run_app_on_tab(tab: str = "views", demo: bool = False, screenshot: str | Non
     Reconstruction tab shows at start. Returns the exit code."""
     import os
 
-    from .app import (SCREENSHOT_WAIT_S, devices_ready, dispose_window, make_app, needs_offscreen,
-                      open_window, schedule_screenshot, wanted_devices)
+    from .app import (SCREENSHOT_WAIT_S, device_errors, devices_connected, devices_ready,
+                      dispose_window, make_app, needs_offscreen, open_window, schedule_screenshot,
+                      wanted_devices)
 
     if tab not in TABS:
         raise ValueError(f"--tab must be one of {', '.join(TABS)}")
@@ -140,6 +141,7 @@ def run_app_on_tab(tab: str = "views", demo: bool = False, screenshot: str | Non
         win.open_reconstruction(open_path)
     if screenshot:
         wanted = wanted_devices(demo, glove, camera)
+        errors = device_errors(win)
 
         def ready() -> bool:
             if not wait_recon:
@@ -161,7 +163,7 @@ def run_app_on_tab(tab: str = "views", demo: bool = False, screenshot: str | Non
                 print("capture gui: error: the Reconstruction tab showed no frame"
                       + (f" ({failed['msg']})" if failed["msg"] else ""), file=sys.stderr)
                 return False
-            return True
+            return devices_connected(win, wanted, errors)
 
         result = schedule_screenshot(app, win, Path(screenshot), after, ready=ready,
                                      wait_s=RECON_WAIT_S if wait_recon else SCREENSHOT_WAIT_S,
