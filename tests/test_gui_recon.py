@@ -283,3 +283,22 @@ def test_bad_open_and_model_are_one_line_errors(tmp_path):
     assert_one_line_error(run_capture("gui", "--model", tmp_path / "none.safetensors", env=env))
     p = run_capture("gui", "--tab", "nowhere", env=env)
     assert p.returncode != 0 and "--tab" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_title_says_the_mode_that_ran_and_the_runs_warnings(qtbot, window, tmp_path):
+    """A camera-only session without extrinsics was asked for 'tactile' and ran 'fixed': the
+    title says 'fixed' and shows the run's warnings (all of them in its tooltip)."""
+    from recon.reconstruct import reconstruct_session
+    from sessions.reconstruction import result_path
+
+    sp = R.points_session(tmp_path / "camonly.h5", frames=2, glove=False)
+    s = reconstruct_session(sp, config=R.fast_config(refine="tactile"), model=R.model())
+    assert s.status == "done", s.reason
+    v = window.recon
+    v.open(str(result_path(sp)))
+    qtbot.waitUntil(lambda: v.data is not None and v.data.result_path == result_path(sp),
+                    timeout=10000)
+    text, tip = v.title.text(), v.title.toolTip()
+    assert "refine <i>fixed</i>" in text and "no camera extrinsics" in text, text
+    assert "(and 1 more: hover)" in text
+    assert "no camera extrinsics" in tip and "no glove stream" in tip, tip

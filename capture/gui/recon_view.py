@@ -313,13 +313,24 @@ class ReconView(QtWidgets.QWidget):
         d = self.data
         if d is None:
             return
+        import html
+
         model = d.recon.model or {}
         mname = Path(str(model.get("path") or model.get("checkpoint") or "shipped")).name
         frame = d.recon.frame
-        self.title.setText(
-            f"<b>{d.session_path.name}</b> \u2192 {d.result_path.name} &nbsp; "
-            f"{d.frames} frame(s), {d.status}; refine <i>{d.config.refine}</i>, model {mname}; "
-            f"lengths in the {frame} frame, drawn from the camera")
+        summ = d.recon.summary or {}
+        # the mode that ran (a session without a glove runs "fixed" whatever was asked), and
+        # the run's own warnings (no glove, no extrinsics, unpaired frames)
+        mode = summ.get("refine_mode") or d.config.refine
+        warns = [str(w) for w in (summ.get("warnings") or [])]
+        text = (f"<b>{d.session_path.name}</b> \u2192 {d.result_path.name} &nbsp; "
+                f"{d.frames} frame(s), {d.status}; refine <i>{mode}</i>, model {mname}; "
+                f"lengths in the {frame} frame, drawn from the camera")
+        if warns:
+            more = f" (and {len(warns) - 1} more: hover)" if len(warns) > 1 else ""
+            text += (f"<br><span style='color:#e0a040'>\u26a0 {html.escape(warns[0])}{more}</span>")
+        self.title.setText(text)
+        self.title.setToolTip("\n".join(warns))
 
     # ---- drawing -------------------------------------------------------------------------------
     def set_mode(self, mode: str) -> None:
