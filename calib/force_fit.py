@@ -213,13 +213,13 @@ class ForceCalibrationResult:
 def load_steps_file(path) -> list[LoadStep]:
     """Read a load recording (.npz): steps ``raw_<i>`` (N, 24, 48) / ``load_<i>`` / optional
     ``region_<i>`` (a file-wide ``region`` is the default), or one step as ``raw`` / ``load``."""
-    from drivers.fileio import SNIFF_BYTES, known_format
+    from drivers.fileio import ZIP_FILE, file_format
     try:
-        with open(path, "rb") as f:
-            what = known_format(f.read(SNIFF_BYTES))
+        open(path, "rb").close()
     except OSError as e:
         raise CalibrationError(f"cannot read load recording {path}: {first_line(e)}") from None
-    if what is None or not what.startswith("a zip"):
+    what = file_format(path)
+    if what != ZIP_FILE:
         raise CalibrationError(f"{path} is {what or 'not a NumPy archive'}, not a load recording (.npz)")
     try:
         with np.load(path, allow_pickle=False) as z:

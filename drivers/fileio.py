@@ -20,10 +20,13 @@ from typing import BinaryIO, Callable
 HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 """The 8-byte signature every HDF5 file (every session file) starts with."""
 
+HDF5_FILE = "an HDF5 file"
+ZIP_FILE = "a zip archive (.npz?)"
+
 KNOWN_FORMATS: tuple[tuple[bytes, str], ...] = (
-    (HDF5_MAGIC, "an HDF5 file"),
+    (HDF5_MAGIC, HDF5_FILE),
     (b"\x93NUMPY", "a NumPy .npy array"),
-    (b"PK\x03\x04", "a zip archive (.npz?)"),
+    (b"PK\x03\x04", ZIP_FILE),
     (b"\x89PNG", "a PNG image"),
     (b"\xff\xd8\xff", "a JPEG image"),
     (b"\x1f\x8b", "a gzip archive"),
@@ -42,6 +45,16 @@ def known_format(head: bytes) -> str | None:
         if head.startswith(magic):
             return what
     return None
+
+
+def file_format(path: str | Path) -> str | None:
+    """``known_format`` of the file at ``path`` (its first bytes), or None when the format is
+    not known or the file cannot be read."""
+    try:
+        with open(path, "rb") as f:
+            return known_format(f.read(SNIFF_BYTES))
+    except OSError:
+        return None
 
 
 def _umask() -> int:
@@ -81,12 +94,7 @@ def replace_refusal(path: str | Path, inputs=()) -> str | None:
                     return f"{p} is also an input of this command; write the output elsewhere"
             except OSError:
                 pass
-    try:
-        with open(p, "rb") as f:
-            head = f.read(len(HDF5_MAGIC))
-    except OSError:
-        return None
-    if head == HDF5_MAGIC:
+    if file_format(p) == HDF5_FILE:
         return (f"{p} is an existing HDF5 file (a recording or a reconstruction); refusing to "
                 f"write over it: choose another file name")
     return None

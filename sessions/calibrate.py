@@ -41,16 +41,6 @@ SESSION_SUFFIX = ".h5"
 
 
 # ---- tare ------------------------------------------------------------------------------------------
-def _is_hdf5(path) -> bool:
-    """A session by its content (e.g. an interrupted recording's ``.h5.partial``)."""
-    from drivers.fileio import HDF5_MAGIC
-    try:
-        with open(path, "rb") as f:
-            return f.read(len(HDF5_MAGIC)) == HDF5_MAGIC
-    except OSError:
-        return False
-
-
 def session_rest_frames(path: str | os.PathLike, start_s: float, seconds: float) -> np.ndarray:
     """Raw glove frames (N, 24, 48) of a session between ``start_s`` and ``start_s + seconds``
     (seconds from its first glove frame, host clock)."""
@@ -76,8 +66,11 @@ def run_tare(job: TareJob, glove=None, progress: Callable[[float], None] | None 
     """The tare procedure for every front end: a session recording is read here, a glove or a
     frames file by ``calib.tare_job.run_tare``."""
     frames = None
+    from drivers.fileio import HDF5_FILE, file_format
+
+    # a session by its name or its content (an interrupted recording's .h5.partial)
     if job.recording and (Path(job.recording).suffix.lower() == SESSION_SUFFIX or
-                          _is_hdf5(job.recording)):
+                          file_format(job.recording) == HDF5_FILE):
         frames = session_rest_frames(job.recording, job.start_s, job.seconds)
     return _tare_frames(job, glove=glove, frames=frames, progress=progress, cancelled=cancelled)
 

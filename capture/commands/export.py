@@ -61,7 +61,8 @@ def run(args) -> int:
     if why is None:
         return _run_reconstruction(args)
     if args.meshes or args.gltf or args.params:
-        if str(args.session).endswith(".recon.h5"):   # named as a result: say what is wrong with it
+        from sessions.reconstruction import SUFFIX
+        if str(args.session).endswith(SUFFIX):   # named as a result: say what is wrong with it
             raise CommandError(why)
         raise CommandError(f"{args.session} is not a reconstruction (S.recon.h5): --meshes, --gltf "
                            f"and --params export results of 'capture reconstruct'")

@@ -523,11 +523,9 @@ class SessionBrowser(QtWidgets.QWidget):
                 return INTERRUPTED
         return state
 
-    def _fill(self, summaries: list[dict], folder: str | None = None, gen: int | None = None) -> None:
-        if gen is not None and gen != self._generation:
+    def _fill(self, summaries: list[dict], folder: str, gen: int) -> None:
+        if gen != self._generation:
             return                              # a newer refresh is under way
-        if folder is None:
-            folder = self.folder.text().strip()
         self.summaries = summaries
         self.table.clear()
         for d in summaries:

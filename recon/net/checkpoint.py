@@ -47,9 +47,8 @@ def read_header(path) -> dict:
         with safe_open(str(p), framework="pt") as f:
             md = f.metadata() or {}
     except Exception as e:       # safetensors' own error types: a foreign or damaged file
-        from drivers.fileio import SNIFF_BYTES, known_format
-        with open(p, "rb") as fh:
-            what = known_format(fh.read(SNIFF_BYTES))
+        from drivers.fileio import file_format
+        what = file_format(p)
         raise ValueError(f"{p} is not a tracking-net checkpoint (" +
                          (f"it is {what}" if what else str(e).splitlines()[0] if str(e) else
                           type(e).__name__) + ")") from None

@@ -86,6 +86,9 @@ class SessionFrames:
             warnings.append("no camera extrinsics stored: reconstructing in the camera frame "
                             "(store them with 'capture calibrate extrinsics ... --write')")
         self.frame = frame
+        # a HOT import stores HOT-unit forces as imported; a recording's are calibrated newtons
+        self._force_per_hot = (1.0 if session.glove is not None and session.glove.has_force
+                               else FORCE_UNITS_PER_HOT)
         n = len(cam)
         sel = np.arange(n)
         if config.frames is not None:
@@ -144,8 +147,7 @@ class SessionFrames:
         votes run away."""
         if glove_index < 0:
             return None
-        f = np.asarray(self.s.glove.force(int(glove_index)), np.float64)
-        return f if self.s.glove.has_force else f / FORCE_UNITS_PER_HOT
+        return np.asarray(self.s.glove.force(int(glove_index)), np.float64) / self._force_per_hot
 
     def taxel_forces(self, forces: np.ndarray | None) -> np.ndarray | None:
         """(T,) per-taxel force in layout order."""
