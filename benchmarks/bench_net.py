@@ -3,12 +3,13 @@ feature cache, mesh extraction and IK included), training seconds per batch / pe
 resident memory.
 
     .venv/bin/python benchmarks/bench_net.py [--data DIR] [--model PATH] [--frames 30]
-        [--threads 1] [--train-batches 10] [--json]
+        [--threads 1] [--turns 1] [--train-batches 10] [--json]
 
 --data: a HOT-layout directory (default: a small `capture simulate` run in a temporary
 directory); --model: a checkpoint (default: the shipped one, else an untrained `cpu` net: the
 cost of a frame does not depend on the weights, except marching cubes on the mesh found).
-Target: total <= 50 ms per frame on the 2-core development machine, `cpu` config.
+Target: total <= 50 ms per frame on the 2-core development machine, `cpu` config (one turn;
+--turns N times the tracker with N test-time turns, docs/network.md).
 """
 from __future__ import annotations
 
@@ -41,6 +42,7 @@ def main(argv=None) -> int:
     ap.add_argument("--config", default="cpu", help="net preset when no checkpoint (default cpu)")
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--turns", type=int, default=1, help="test-time turns of the tracker")
     ap.add_argument("--train-batches", type=int, default=10)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
@@ -67,7 +69,7 @@ def main(argv=None) -> int:
         torch.manual_seed(0)
         net = TrackingNet(NetConfig.preset(args.config)).eval()
     # simulator data says +z is up (what `auto` reads it with); the search is timed apart
-    tracker = Tracker(net, orientation="fixed")
+    tracker = Tracker(net, orientation="fixed", turns=args.turns)
     searcher = Tracker(net, orientation="search")
 
     # inference: one sequence after the other, the first frame of each as warm-up
@@ -120,6 +122,7 @@ def main(argv=None) -> int:
         "config": args.config if not model else "checkpoint",
         "model": model,
         "threads": args.threads,
+        "turns": args.turns,
         "frames": n,
         "infer_ms_median": infer,
         "infer_ms_mean": infer_mean,

@@ -1,6 +1,7 @@
 """Benchmark of `capture reconstruct` (recon.reconstruct): end to end, and the Ray path.
 
     python benchmarks/bench_reconstruct.py [--quick] [--model PATH] [--frames N] [--no-ray]
+        [--turns N]
 
 Data: two simulated grasps (recon.sim, 160 x 100 depth) imported as sessions into a temporary
 folder (never the repository). Model: --model, else the shipped CPU checkpoint, else a
@@ -13,7 +14,8 @@ random-init NetConfig.cpu() net of the same architecture (speed is the same; sai
    start-up, i.e. the model load, excluded and reported apart) and by wall clock.
 
 Targets (issue 18): <= 100 ms per frame end to end on a 2-core CPU; 2 workers within 10 % of
-2x one worker's throughput.
+2x one worker's throughput. --turns N: the network's test-time turns (the target is for the
+default, 1).
 """
 from __future__ import annotations
 
@@ -60,6 +62,7 @@ def main(argv=None) -> int:
     ap.add_argument("--model")
     ap.add_argument("--frames", type=int)
     ap.add_argument("--no-ray", action="store_true")
+    ap.add_argument("--turns", type=int, default=1, help="the network's test-time turns")
     a = ap.parse_args(argv)
     frames = a.frames or (12 if a.quick else 40)
     from recon.reconstruct import ReconstructConfig, batch, load_model, reconstruct_session
@@ -74,13 +77,13 @@ def main(argv=None) -> int:
               f"({time.perf_counter() - t:.1f} s to simulate)")
         mp, what = model_path(a.model, tmp)
         print(f"model: {what}")
-        cfg = ReconstructConfig(model=mp, threads=1)
+        cfg = ReconstructConfig(model=mp, threads=1, turns=a.turns)
         t = time.perf_counter()
         model = load_model(mp, cfg)
         print(f"model load: {time.perf_counter() - t:.2f} s")
         # warm-up (first-call costs: lazy imports, allocator, caches)
         reconstruct_session(sessions[0], tmp / "warm", ReconstructConfig(model=mp, threads=1,
-                            frames=(0, 3)), model=model)
+                            turns=a.turns, frames=(0, 3)), model=model)
         t = time.perf_counter()
         s = reconstruct_session(sessions[0], tmp / "local", cfg, model=model)
         wall = time.perf_counter() - t
@@ -91,7 +94,8 @@ def main(argv=None) -> int:
         with open_reconstruction(s.out) as r:
             refined = int(np.isfinite(r.diagnostics_table()["total"]).sum())
         print(f"in-process, end to end ({s.frames} frames, refine tactile, chunk {cfg.chunk}, "
-              f"1 thread): {e2e:.1f} ms/frame  [net {s.net_ms:.1f} + refine {s.refine_ms:.1f} + "
+              f"1 thread, {cfg.turns} turn(s)): {e2e:.1f} ms/frame  [net {s.net_ms:.1f} + "
+              f"refine {s.refine_ms:.1f} + "
               f"write {s.write_ms:.1f} ms; rest: reading the session, posing; {refined} of "
               f"{s.frames} frames refined (a frame without a predicted mesh is not)]  "
               f"target <= 100: {'met' if e2e <= 100 else 'NOT met'}")

@@ -38,6 +38,18 @@ def test_the_shipped_checkpoint_loads_and_reaches_its_floor(fresh_sim):
     assert r["iou_pct"] >= IOU_FLOOR_PCT and r["mpjpe_mm"] <= MPJPE_CEILING_MM, r
 
 
+def test_test_time_turns_reach_the_floor_too(fresh_sim):
+    """Four test-time turns (``Tracker(turns=4)``) read the same sequence; their average must
+    hold the single reading's floor (docs/network.md, "Test-time turns": better on the
+    development sets, not necessarily on one 4-frame sequence; measured here: IoU 78.0 %,
+    MPJPE 13.5 mm against one reading's 76.9 % and 15.8 mm)."""
+    from recon.net.evaluate import evaluate
+    from recon.net.tracker import load
+    r = evaluate(fresh_sim, load(turns=4), None)
+    assert r["frames"] == 4
+    assert r["iou_pct"] >= IOU_FLOOR_PCT and r["mpjpe_mm"] <= MPJPE_CEILING_MM, r
+
+
 def test_the_search_finds_up_when_the_frame_is_turned(fresh_sim):
     """The same sequence turned so that +x is up (as in real HOT data) and its extrinsics
     withheld: read with +z up the net is lost (63.6 mm); the search recovers the unturned

@@ -9,6 +9,7 @@ import sys
 from capture import jsonout
 from capture.args import missing_dir
 from drivers.errors import first_line
+from capture.commands.reconstruct import add_turns_argument
 from recon.net.orientation import ORIENTATION_MODES
 
 DESCRIPTION = """\
@@ -78,6 +79,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--unknown-up", type=integer(min=0), default=None, metavar="SEED",
                    help="turn each sequence so that a random axis is up (seeded) and withhold "
                         "its extrinsics: the accuracy when the vertical is unknown")
+    add_turns_argument(p)
     p.add_argument("--threads", type=integer(min=1), default=None, help="torch threads")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
@@ -140,7 +142,7 @@ def run(args) -> int:
     try:
         for name, ablate, with_forces in variants:
             bar.set_description(f"eval net: {name}")
-            tr = Tracker(net, ablate=ablate)
+            tr = Tracker(net, ablate=ablate, turns=args.turns)
             results[name] = evaluate(args.data, tr, split, max_sequences=args.max_sequences,
                                      max_frames=args.max_frames, progress=progress,
                                      forces=with_forces, orientation=args.orientation,
@@ -163,6 +165,7 @@ def run(args) -> int:
     out["split"] = args.split
     out["model"] = model
     out["orientation"] = args.orientation
+    out["turns"] = args.turns
     out["unknown_up_seed"] = args.unknown_up
     if args.ablation:
         out["ablation"] = {"kind": "inference-time (one trained net, parts switched off)",

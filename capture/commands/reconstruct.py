@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 
 from capture.args import integer, number
-from recon.net.orientation import ORIENTATION_MODES
+from recon.net.orientation import MAX_TURNS, ORIENTATION_MODES
 
 NAME = "reconstruct"
 HELP = "reconstruct hand and object from sessions (network + force-aware refinement) into S.recon.h5"
@@ -45,12 +45,21 @@ def add_pipeline_arguments(p: argparse.ArgumentParser) -> None:
                    help="which axis the network reads as up: auto (default) = +z in a world "
                         "frame from extrinsics, else searched on the first frame; fixed = +z; "
                         "search = always searched")
+    add_turns_argument(p)
+
+
+def add_turns_argument(p: argparse.ArgumentParser) -> None:
+    """``--turns N``: the network's test-time turns (``recon.net.Tracker``)."""
+    p.add_argument("--turns", type=integer(min=1, max=MAX_TURNS), default=1, metavar="N",
+                   help="read each frame N times, turned about the vertical, and average: "
+                        "more accurate, about N times the network's time (default 1; "
+                        "docs/network.md, 'Test-time turns')")
 
 
 def pipeline_settings(args) -> dict:
     """ReconstructConfig fields from ``add_pipeline_arguments``' options."""
     return {"cloud_fit": {"enabled": False} if args.no_cloud_fit else {},
-            "orientation": args.orientation}
+            "orientation": args.orientation, "turns": args.turns}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -125,30 +125,34 @@ class ObjectDecoder(nn.Module):
     def forward(self, fv, xyz, q):
         return self.query(self.planes(fv, xyz), q)
 
-    def sdf_grid(self, planes: torch.Tensor, resolution: int, chunk: int = 65536):
+    def sdf_grid(self, planes: torch.Tensor, resolution: int, chunk: int = 65536, query=None):
         """SDF (B, R, R, R) on a regular grid over the decoder's cube (index order x, y, z) and
-        its bounds ((3,), (3,)) in metres, for ``extract_mesh``."""
+        its bounds ((3,), (3,)) in metres, for ``extract_mesh``. ``query``: what reads the SDF
+        at (B, M, 3) points (default ``self.query`` of ``planes``; the tracker's test-time
+        turns pass their average)."""
         h = self.half_extent
+        read = query or (lambda q: self.query(planes, q))
         lin = torch.linspace(-h, h, resolution, dtype=planes.dtype)
         q = torch.stack(torch.meshgrid(lin, lin, lin, indexing="ij"), -1).reshape(1, -1, 3)
         q = q.expand(planes.shape[0], -1, -1)
-        out = torch.cat([self.query(planes, q[:, i:i + chunk]) for i in range(0, q.shape[1], chunk)], 1)
+        out = torch.cat([read(q[:, i:i + chunk]) for i in range(0, q.shape[1], chunk)], 1)
         return out.reshape(-1, resolution, resolution, resolution), (np.full(3, -h), np.full(3, h))
 
     def sdf_grid_banded(self, planes: torch.Tensor, resolution: int, stride: int = 4,
-                        band: float = BAND_DIAGONALS):
+                        band: float = BAND_DIAGONALS, query=None):
         """Like ``sdf_grid`` for one cloud (B = 1), but coarse to fine: the SDF is decoded at
         every ``stride``-th grid point (per axis), trilinearly upsampled, and decoded exactly
         only where the upsampled value is within ``band`` coarse cell diagonals of zero. Far
         from the surface the grid holds the interpolated value (right sign, approximate
         magnitude), which marching cubes does not use. ``resolution - 1`` must be a multiple
         of ``stride``. A ~5-10x saving of MLP evaluations for an object filling a fraction of
-        the cube."""
+        the cube. ``query``: as in ``sdf_grid``."""
         if planes.shape[0] != 1 or (resolution - 1) % stride:
-            return self.sdf_grid(planes, resolution)
+            return self.sdf_grid(planes, resolution, query=query)
+        read = query or (lambda q: self.query(planes, q))
         h = self.half_extent
         rc = (resolution - 1) // stride + 1
-        coarse, _ = self.sdf_grid(planes, rc)
+        coarse, _ = self.sdf_grid(planes, rc, query=query)
         fine = F.interpolate(coarse[:, None], size=(resolution,) * 3, mode="trilinear",
                              align_corners=True)[0, 0]
         thr = band * np.sqrt(3.0) * 2 * h / (rc - 1)
@@ -156,7 +160,7 @@ class ObjectDecoder(nn.Module):
         if len(sel):
             step = 2 * h / (resolution - 1)
             q = (sel.to(planes.dtype) * step - h)[None]
-            fine[sel[:, 0], sel[:, 1], sel[:, 2]] = self.query(planes, q)[0]
+            fine[sel[:, 0], sel[:, 1], sel[:, 2]] = read(q)[0]
         return fine[None], (np.full(3, -h), np.full(3, h))
 
 

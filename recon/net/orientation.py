@@ -75,6 +75,25 @@ candidate's residual and blur the score (15: the validation root's turned MPJPE 
 mm); the chosen axis is then solved with the tracker's own count."""
 
 
+MAX_TURNS = 8
+"""The most test-time turns a ``Tracker`` averages over (``turns``)."""
+
+
+def turned(R: np.ndarray, k: int, turns: int) -> np.ndarray:
+    """The rotation of the ``k``-th of ``turns`` test-time turns: ``R`` (input frame -> the
+    net's, ``UP_CANDIDATES``) followed by k/turns of a full turn about the net's up (+z).
+    Quarter turns are exact (entries 0 and +-1), so turns 1, 2 and 4 read the same cloud with
+    the same numbers on every platform."""
+    q = 4 * k / turns
+    if float(q).is_integer():
+        c, s = ((1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0))[int(q) % 4]
+    else:
+        a = 2.0 * np.pi * k / turns
+        c, s = float(np.cos(a)), float(np.sin(a))
+    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return Rz @ np.asarray(R, np.float64)
+
+
 def to_net(points: np.ndarray, R: np.ndarray, pivot: np.ndarray) -> np.ndarray:
     """Input frame -> the net's frame: R (p - c) + c, points (..., 3) m."""
     return (points - pivot) @ R.T + pivot

@@ -96,15 +96,23 @@ class Tracker:
 
     def __init__(self, net, hand=None, mesh_resolution: int | None = None,
                  ik_iterations: int | None = None, with_mesh: bool = True,
-                 warm_start: bool = True, ablate: tuple = (), orientation: str = "search"):
+                 warm_start: bool = True, ablate: tuple = (), orientation: str = "search",
+                 turns: int = 1):
         """``warm_start``: the IK starts from the previous frame's pose (the analytic start on
         the first frame after ``reset``). ``ablate``: parts switched off at inference (see
         ``TrackingNet.forward``; 'contact' = the classifier's contact instead of the glove's).
         ``orientation``: ``search`` picks the input frame's up axis on each sequence's first
-        frame (``recon.net.orientation``); ``fixed`` takes +z as up."""
-        from .orientation import ORIENTATIONS
+        frame (``recon.net.orientation``); ``fixed`` takes +z as up. ``turns``: test-time
+        turns about the vertical (1 - ``orientation.MAX_TURNS``): the net reads the frame
+        turned by k/turns of a full turn for each k, each turn tracked with its own previous
+        features, and the hand's votes and the object's SDF are the turns' average (about
+        ``turns`` times the net's cost; docs/network.md, "Test-time turns")."""
+        from .orientation import MAX_TURNS, ORIENTATIONS
         if orientation not in ORIENTATIONS:
             raise ValueError(f"orientation must be one of {ORIENTATIONS}, got {orientation!r}")
+        if isinstance(turns, bool) or not isinstance(turns, (int, np.integer)) \
+                or not 1 <= turns <= MAX_TURNS:
+            raise ValueError(f"turns must be an integer from 1 to {MAX_TURNS}, got {turns!r}")
         from recon.hand import load as load_hand
         self.net = net.eval()
         self.cfg = net.cfg
@@ -115,7 +123,8 @@ class Tracker:
         self.warm_start = warm_start
         self.ablate = tuple(ablate)
         self.orientation = orientation
-        self._prev = None
+        self.turns = int(turns)
+        self._prev = None           # the previous frame's features, one per turn
         self._pose = None
         self._frame = None          # (up axis name, R, pivot) of this sequence, once chosen
 
@@ -160,23 +169,54 @@ class Tracker:
         xs = sample_points(points, self.cfg.n_points, self.cfg.sample_pool)
         sample_s = time.perf_counter() - t0
         f = None if forces is None else torch.as_tensor(np.asarray(forces, np.float32))[None]
-        if self._frame is None:
+        first = self._frame is None
+        orient_ms = None
+        if first:
             pivot = xs.astype(np.float64).mean(0)
             if self.orientation == "search":
                 pred, p = self._search(xs, f, pivot, sample_s)
-                pred.timings["orient"] = 1e3 * (time.perf_counter() - t0) - pred.timings["total"]
-                pred.timings["total"] = 1e3 * (time.perf_counter() - t0)
+                orient_ms = 1e3 * (time.perf_counter() - t0) - pred.timings["total"]
             else:
-                p = self._infer(xs, f, ("+z", O.UP_CANDIDATES["+z"], pivot), sample_s, first=True)
-                pred = self._decode(p, f, self.ik_iterations)[0]
+                p = self._infer(xs, sample_s, f, ("+z", O.UP_CANDIDATES["+z"], pivot), first=True,
+                                with_object=self.turns == 1)
+                pred = None
             self._frame = p.frame
+            passes = [p] + [self._infer(*self._resample(points, k), f, self._turn(k), first=True,
+                                        with_object=False)
+                            for k in range(1, self.turns)]
         else:
-            p = self._infer(xs, f, self._frame, sample_s, first=False)
-            pred = self._decode(p, f, self.ik_iterations)[0]
-        self._prev = p.cur
+            passes = [self._infer(*((xs, sample_s) if k == 0 else self._resample(points, k)), f,
+                                  self._turn(k), first=False,
+                                  prev=None if self._prev is None else self._prev[k],
+                                  with_object=self.turns == 1)
+                      for k in range(self.turns)]
+            pred = None
+        if self.turns > 1:
+            pred = self._decode(self._combine(passes), f, self.ik_iterations)[0]
+        elif pred is None:
+            pred = self._decode(passes[0], f, self.ik_iterations)[0]
+        if orient_ms is not None:
+            pred.timings["orient"] = orient_ms
+            pred.timings["total"] = 1e3 * (time.perf_counter() - t0)
+        self._prev = [q.cur for q in passes]
         self._pose = (torch.as_tensor(pred.pose)[None].to(torch.float64),
                       torch.as_tensor(pred.trans)[None].to(torch.float64))
         return pred
+
+    def _resample(self, points, k: int) -> tuple:
+        """The k-th turn's own sample of the cloud (seeded by k: deterministic, and a
+        different subset from the other turns', which the average gains from) and the seconds
+        it took."""
+        t0 = time.perf_counter()
+        xs = sample_points(points, self.cfg.n_points, self.cfg.sample_pool,
+                           rng=np.random.default_rng(k))
+        return xs, time.perf_counter() - t0
+
+    def _turn(self, k: int) -> tuple:
+        """This sequence's frame (up axis, R, pivot) turned by the k-th test-time turn."""
+        from .orientation import turned
+        name, R, pivot = self._frame
+        return (name, R if k == 0 else turned(R, k, self.turns), pivot)
 
     def _search(self, xs, f, pivot, sample_s: float):
         """The up-axis search on a sequence's first frame: the net read with each candidate
@@ -187,7 +227,7 @@ class Tracker:
         ref = O.score_subset(xs)
         best = None
         for name, R in O.UP_CANDIDATES.items():
-            p = self._infer(xs, f, (name, R, pivot), sample_s, first=True, surfaces=True)
+            p = self._infer(xs, sample_s, f, (name, R, pivot), first=True, surfaces=True)
             pred, err = self._decode(p, f, O.SEARCH_IK_ITERATIONS, surfaces=True)
             sc = O.fit_score(ref, pred.vertices, pred.mesh_vertices, err)
             if best is None or sc < best[0]:
@@ -197,16 +237,18 @@ class Tracker:
             pred = self._decode(p, f, self.ik_iterations, surfaces=True)[0]
         return pred, p
 
-    def _infer(self, xs, f, frame, sample_s: float, first: bool, surfaces: bool = False
-               ) -> _Pass:
+    def _infer(self, xs, sample_s: float, f, frame, first: bool, surfaces: bool = False,
+               prev=None, with_object: bool = True) -> _Pass:
         """The net on the sampled cloud ``xs`` (input frame) read in ``frame`` = (up axis, R,
         pivot), up to the votes: the object in the input frame, the votes in the input frame,
         this frame's features. ``sample_s``: the seconds ``sample_points`` took (counted in
         the timings); ``surfaces``: the mesh even without ``with_mesh`` (the up-axis search
-        scores it)."""
+        scores it); ``prev``: the previous frame's features read in the same frame (None or
+        ``first``: the frame is matched against itself); ``with_object``: decode the object's
+        SDF (test-time turns decode it once, from every turn, in ``_combine``)."""
         from . import orientation as O
         name, R, pivot = frame
-        rotated = name != "+z"
+        rotated = _rotated(R)
         t = {"sample": sample_s}
         last = time.perf_counter()
         t_start = last - sample_s
@@ -223,18 +265,13 @@ class Tracker:
         last = time.perf_counter()
         cur = self.net.encode(torch.from_numpy(xn)[None], idx)
         lap("backbone")
-        prev = cur if first or self._prev is None else self._prev
+        prev = cur if first or prev is None else prev
         out = self.net(prev, cur, f, ablate=self.ablate) if self.ablate else self.net(prev, cur, f)
         lap("net")
-        grid, (lo, hi) = self.net.object.sdf_grid_banded(out.planes, self.mesh_resolution)
-        c = out.centre[0].numpy().astype(np.float64)
-        bounds = (lo + c, hi + c)
-        g = grid[0].numpy()
-        verts, faces = (extract_mesh(g, bounds) if self.with_mesh or surfaces
-                        else (np.zeros((0, 3)), np.zeros((0, 3), np.int64)))
-        if rotated:
-            verts = O.from_net(verts, R, pivot)
-            g, bounds = O.grid_from_net(g, bounds, R, pivot)
+        if with_object:
+            g, bounds, verts, faces = self._object(out, frame, surfaces)
+        else:
+            g, bounds, verts, faces = None, None, np.zeros((0, 3)), np.zeros((0, 3), np.int64)
         lap("mesh")
         kp = out.votes.keypoints
         if rotated:
@@ -242,13 +279,67 @@ class Tracker:
                                   .astype(kp.numpy().dtype))[None]
         return _Pass(frame, cur, out, g, bounds, verts, faces, kp, t, t_start)
 
+    def _object(self, out, frame, surfaces: bool, query=None):
+        """The object of a net pass ``out`` read in ``frame``: (SDF grid, bounds, mesh
+        vertices, faces) in the input frame. ``query``: what reads the SDF in the pass's
+        decoder cube (default: the pass's own decoder; ``_combine`` passes the turns'
+        average)."""
+        from . import orientation as O
+        _, R, pivot = frame
+        grid, (lo, hi) = self.net.object.sdf_grid_banded(out.planes, self.mesh_resolution,
+                                                         query=query)
+        c = out.centre[0].numpy().astype(np.float64)
+        bounds = (lo + c, hi + c)
+        g = grid[0].numpy()
+        verts, faces = (extract_mesh(g, bounds) if self.with_mesh or surfaces
+                        else (np.zeros((0, 3)), np.zeros((0, 3), np.int64)))
+        if _rotated(R):
+            verts = O.from_net(verts, R, pivot)
+            g, bounds = O.grid_from_net(g, bounds, R, pivot)
+        return g, bounds, verts, faces
+
+    def _combine(self, passes: list) -> _Pass:
+        """The test-time turns' passes as one (the first turn's features, flow and contact):
+        the votes averaged in the input frame, and the object decoded over the first turn's
+        cube with, at each grid point, the mean SDF of the turns whose decoder cube holds the
+        point. Timings: each stage summed over the turns."""
+        from . import orientation as O
+        p0 = passes[0]
+        start = time.perf_counter()
+        _, R0, pivot = p0.frame
+        dec = self.net.object
+        c0 = p0.out.centre[0].numpy().astype(np.float64)
+        others = [(q.out.planes, q.frame[1], q.out.centre[0].numpy().astype(np.float64))
+                  for q in passes[1:]]
+
+        def read(q: torch.Tensor) -> torch.Tensor:
+            """SDF (1, M) m at q (1, M, 3): points of the first turn's cube (its net frame,
+            about its centre)."""
+            x = O.from_net(q[0].numpy().astype(np.float64) + c0, R0, pivot)   # input frame
+            acc = dec.query(p0.out.planes, q)[0].to(torch.float64)
+            n = torch.ones_like(acc)
+            for planes, R, c in others:
+                qk = O.to_net(x, R, pivot) - c
+                inside = torch.from_numpy((np.abs(qk) <= dec.half_extent).all(1))
+                v = dec.query(planes, torch.from_numpy(qk.astype(np.float32))[None])[0]
+                acc += torch.where(inside, v.to(torch.float64), 0.0)
+                n += inside.to(torch.float64)
+            return (acc / n).to(q.dtype)[None]
+
+        g, bounds, verts, faces = self._object(p0.out, p0.frame, False, query=read)
+        kp = np.mean([q.kp[0].numpy().astype(np.float64) for q in passes], axis=0)
+        t = {k: sum(q.t.get(k, 0.0) for q in passes) for k in p0.t}
+        t["mesh"] += time.perf_counter() - start
+        return _Pass(p0.frame, p0.cur, p0.out, g, bounds, verts, faces,
+                     torch.from_numpy(kp.astype(p0.kp.numpy().dtype))[None], t, p0.t_start)
+
     def _decode(self, p: _Pass, f, iterations: int, surfaces: bool = False):
         """The hand of a net pass: ``iterations`` of IK on its votes, the contact, and the
         frame's FramePrediction in the input frame. ``surfaces``: the hand's vertices even
         without ``with_mesh``. Returns (FramePrediction, IK residual m)."""
         from . import orientation as O
         name, R, pivot = p.frame
-        rotated = name != "+z"
+        rotated = _rotated(R)
         start = time.perf_counter()
         init = self._pose if self.warm_start else None
         res, hv = HandDecoder.pose(self.hand, p.kp, iterations,
@@ -280,6 +371,11 @@ class Tracker:
         """Offline: reset, then ``step`` over (points, forces) pairs (not batched yet)."""
         self.reset()
         return [self.step(p, f) for p, f in frames]
+
+
+def _rotated(R) -> bool:
+    """Whether a frame's R turns the input at all (identity: the input is read as it comes)."""
+    return not np.array_equal(np.asarray(R), np.eye(3))
 
 
 @dataclass

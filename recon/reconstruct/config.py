@@ -54,6 +54,11 @@ class ReconstructConfig:
     """SDF grid resolution the object mesh is extracted at (None: the net's grid)."""
     ik_iterations: int | None = None
     """L-BFGS iterations of the network's hand IK (None: the net's setting)."""
+    turns: int = 1
+    """Test-time turns of the network (``recon.net.Tracker``'s ``turns``): each frame read
+    turned about the vertical by k/turns of a full turn, the hand's votes and the object's SDF
+    averaged over the turns. More accurate, about ``turns`` times the network's time
+    (docs/network.md, "Test-time turns"); 1: the network once, as trained."""
     orientation: str = "auto"
     """Which axis the network reads as up (``recon.net.orientation.ORIENTATION_MODES``):
     ``auto`` takes +z in a world frame from the session's extrinsics and searches the six axes
@@ -99,7 +104,10 @@ class ReconstructConfig:
             raise ValueError("mesh_resolution must be >= 8")
         if self.ik_iterations is not None and int(self.ik_iterations) < 0:
             raise ValueError("ik_iterations must be >= 0")
-        from recon.net.orientation import ORIENTATION_MODES
+        from recon.net.orientation import MAX_TURNS, ORIENTATION_MODES
+        if isinstance(self.turns, bool) or not isinstance(self.turns, int) \
+                or not 1 <= self.turns <= MAX_TURNS:
+            raise ValueError(f"turns must be an integer from 1 to {MAX_TURNS}, got {self.turns!r}")
         if self.orientation not in ORIENTATION_MODES:
             raise ValueError(f"orientation must be one of {', '.join(ORIENTATION_MODES)}, "
                              f"got {self.orientation!r}")

@@ -76,7 +76,8 @@ def load_model(path: str | Path | None = None, config: ReconstructConfig | None 
             raise IsADirectoryError(f"{p} is a directory, not a tracking-net checkpoint")
         raise FileNotFoundError(f"{p}: no such checkpoint")
     head = read_header(p)           # a foreign or damaged file: one-line ValueError
-    tracker = load(p, mesh_resolution=cfg.mesh_resolution, ik_iterations=cfg.ik_iterations)
+    tracker = load(p, mesh_resolution=cfg.mesh_resolution, ik_iterations=cfg.ik_iterations,
+                   turns=cfg.turns)
     hand = HotHandForward(tracker.hand, convention="model")
     info = {"path": str(p.resolve()), "sha256": _sha256(p), "config": head["config"].to_dict(),
             "meta": head["meta"], "version": head["version"]}
@@ -215,6 +216,7 @@ class Reconstructor:
         .up_known``), which decides what ``ReconstructConfig.orientation='auto'`` does."""
         from recon.net.orientation import resolve
         self.model.tracker.orientation = resolve(self.config.orientation, up_known)
+        self.model.tracker.turns = self.config.turns      # a shared model follows each run's config
         self.model.tracker.reset()
         for r in self._refiners.values():
             r.reset()
@@ -410,6 +412,7 @@ def _track(frames: SessionFrames, plan, w: ReconstructionWriter, model: Model,
     tracker = model.tracker
     from recon.net.orientation import resolve
     tracker.orientation = resolve(cfg.orientation, plan.up_known)
+    tracker.turns = cfg.turns                 # a model shared between runs follows each config
     tracker.reset()
     start = w.frames
     if start and tracker.orientation == "search":
