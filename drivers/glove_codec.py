@@ -162,6 +162,15 @@ class GloveDecoder:
         self._buf += data
         return self._decode(final=False)
 
+    def release(self) -> DecodedBatch:
+        """The line went quiet: return a verified frame held back for fear of an overlapping one
+        (``_maybe_overlapped``: its last byte looks like a start flag's first, which the
+        checksum high byte often is), since no frame is arriving; an incomplete frame stays
+        buffered for the bytes still to come (unlike ``flush``)."""
+        if len(self._buf) < FRAME_BYTES:     # nothing complete can be held back
+            return _empty_batch()
+        return self._decode(final=True)
+
     def flush(self) -> DecodedBatch:
         """Declare the end of the stream: returns any frame still held back; whatever else is
         buffered counts as skipped."""

@@ -222,14 +222,19 @@ class GloveCalibration:
             f = np.where(self.mask, 0.0, f)
         return f
 
-    def raw_from_force(self, force: np.ndarray) -> np.ndarray:
-        """Force (..., 24, 48) -> raw counts (uint16) that decode back to it (up to ADC
-        quantisation and saturation). Inverse of ``force`` including the tare shift."""
+    def voltage_from_force(self, force: np.ndarray) -> np.ndarray:
+        """Force (..., 24, 48) -> the raw voltage (volts, float64, before ADC quantisation)
+        that decodes back to it: inverse of ``force`` including the tare shift."""
         A, b, k, d = self.params()
         v = force_to_voltage(force, A, b, k, d)
         if self.tare is not None:
             v = v - (b - raw_to_voltage(np.rint(self.tare)))
-        return voltage_to_raw(v)
+        return v
+
+    def raw_from_force(self, force: np.ndarray) -> np.ndarray:
+        """Force (..., 24, 48) -> raw counts (uint16) that decode back to it (up to ADC
+        quantisation and saturation). Inverse of ``force`` including the tare shift."""
+        return voltage_to_raw(self.voltage_from_force(force))
 
     # ---- files ----------------------------------------------------------------------------------
     def to_json(self) -> dict:

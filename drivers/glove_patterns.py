@@ -1,8 +1,9 @@
 """Synthetic glove signals for the virtual glove: load patterns -> raw ADC frames.
 
 A pattern is a function of time (seconds) returning a per-taxel load u in [0, 1] over the 456
-connected taxels; ``load_to_raw`` turns it into ADC counts through the calibration (u = 0 is the
-zero-force voltage b of the taxel's block, u = 1 a firm press at 60 % of the curve's span).
+connected taxels; ``load_to_raw`` turns it into ADC counts through the inverse calibration: the
+taxel's force is u * ``PEAK_FORCE`` (calibration force units, N), so u = 0 reads the zero-force
+voltage b and u = 1 the strongest taxel of a real recording, whatever the block's curve.
 """
 from __future__ import annotations
 
@@ -14,8 +15,16 @@ import numpy as np
 from .glove_convert import GloveCalibration, voltage_to_raw
 from .glove_layout import GloveLayout
 from .glove_spec import COLS, ROWS, V_FULL_SCALE
+from .hot import FORCE_UNITS_PER_HOT
 
 Pattern = Callable[[float], np.ndarray]
+
+PEAK_FORCE = 0.012 * FORCE_UNITS_PER_HOT
+"""Force (calibration units, N) of load u = 1: the strongest taxel of the real HOT sample,
+0.012 HOT units = 12 N. A load defined as a fraction of each block's voltage span instead (as
+before) gave 0.004 N on some blocks and 270 N on others, since the blocks' curves differ
+by orders of magnitude; every taxel's curve reaches 12 N below its saturation and the ADC's
+full scale (the default calibration's lowest is 18 N)."""
 
 STAMP_CELLS = ((23, 46), (23, 47))
 """Unconnected cells where the virtual glove writes the frame index (low, high 12 bits), so a
@@ -70,12 +79,16 @@ def wave_pattern(layout: GloveLayout, speed_m_s: float = 0.1) -> Pattern:
 
 
 def load_to_raw(u: np.ndarray, layout: GloveLayout, calib: GloveCalibration,
-                rng: np.random.Generator | None = None, noise_counts: float = 1.5) -> np.ndarray:
-    """Per-taxel load (T,) in [0, 1] -> (24, 48) uint16 raw frame; unconnected cells read 0."""
-    A, b, _, _ = calib.params()
-    A_t, b_t = layout.gather(A), layout.gather(b)
-    top = np.minimum(A_t, V_FULL_SCALE)
-    v = b_t + np.asarray(u) * 0.6 * np.maximum(top - b_t, 0.0)
+                rng: np.random.Generator | None = None, noise_counts: float = 1.5,
+                peak_force: float = PEAK_FORCE) -> np.ndarray:
+    """Per-taxel load (T,) in [0, 1] -> (24, 48) uint16 raw frame; unconnected cells read 0.
+
+    The taxel's force is u * ``peak_force`` (calibration force units, N); the raw counts are
+    those that ``calib.force`` decodes back to it (tare included), plus Gaussian sensor noise of
+    ``noise_counts`` counts (std) before ADC quantisation."""
+    force = np.zeros((ROWS, COLS))
+    force.reshape(-1)[layout.flat_index] = np.clip(np.asarray(u, np.float64), 0.0, 1.0) * peak_force
+    v = calib.voltage_from_force(force).reshape(-1)[layout.flat_index]
     raw_t = v * (4095 / V_FULL_SCALE)
     if rng is not None and noise_counts > 0:
         raw_t = raw_t + rng.normal(0.0, noise_counts, raw_t.shape)

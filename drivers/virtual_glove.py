@@ -47,7 +47,8 @@ class VirtualGloveConfig:
 
     rate_hz: frames per second asked for (the baud budget may cap it, see effective_rate);
     byte_order: firmware byte order, ``little`` or ``big``; pattern: ``press`` (synthetic
-    grasp), ``wave`` (travelling wave) or ``hot:DIR`` (a HOT sequence's forces); faults: any of
+    grasp), ``wave`` (travelling wave), both peaking at ``glove_patterns.PEAK_FORCE`` (12 N,
+    the real HOT sample's strongest taxel), or ``hot:DIR`` (a HOT sequence's forces); faults: any of
     FAULTS, injected with probability ``fault_rate`` per frame; duration_s / frames: stop after
     that long / that many frames (frames wins; None: run until stopped); baudrate: emulated line
     rate for pacing, bit/s (0 = unlimited); seed: noise and fault seed; hot_force_scale: HOT

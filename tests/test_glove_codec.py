@@ -234,3 +234,20 @@ def test_truncated_frame_whose_checksum_matches_by_chance_does_not_hide_the_next
     np.testing.assert_array_equal(out[0], nxt)
     assert dec.stats.checksum_errors == 1
     assert dec.stats.bytes_skipped == FRAME_BYTES - 1
+
+
+def test_release_returns_a_held_back_frame_and_keeps_an_incomplete_one():
+    """A verified frame ending in 0xFF (a start flag's first byte) is held back until the next
+    bytes; ``release`` (the line went quiet) returns it at once and keeps a frame still
+    arriving buffered, which then completes."""
+    raw, enc = _cut_one_short_ff(1)
+    nxt = encode_frame(_frames(1, seed=4)[0], "little")
+    dec = GloveDecoder()
+    assert len(dec.feed(enc)) == 0 and dec.buffered == FRAME_BYTES      # held back
+    got = dec.release()
+    assert len(got) == 1 and dec.buffered == 0
+    np.testing.assert_array_equal(got.raw[0], raw)
+    assert len(dec.feed(nxt[:1000])) == 0
+    assert len(dec.release()) == 0 and dec.buffered == 1000            # not flushed
+    got = dec.feed(nxt[1000:])
+    assert len(got) == 1 and dec.stats.bytes_skipped == 0 and dec.stats.checksum_errors == 0

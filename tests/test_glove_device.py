@@ -55,6 +55,25 @@ def test_five_seconds_of_virtual_glove_through_pyserial_without_loss():
     np.testing.assert_array_equal(frames[17].raw, vg.frame(17))
 
 
+def test_the_last_frame_before_the_line_goes_quiet_is_not_held_back():
+    """A frame ending in 0xFF (its checksum's high byte; a third of the press pattern's
+    frames) could begin an overlapping frame, so the decoder holds it until the next bytes; a
+    quiet line releases it: the glove's last frame arrives without the next, and no stall."""
+    from drivers.glove_codec import encode_frame
+
+    probe = VirtualGlove(VirtualGloveConfig(rate_hz=200.0))
+    n = next(i + 1 for i in range(5, 400) if encode_frame(probe.frame(i))[-1] == 0xFF)
+    vg = VirtualGlove(VirtualGloveConfig(rate_hz=200.0, baudrate=0, frames=n))
+    dev = GloveDevice(vg.open(), stall_timeout_s=5.0).start()
+    with vg:
+        try:
+            frames = _collect(dev, n, timeout=3.0)
+        finally:
+            dev.close()
+    assert len(frames) == n and dev.counters.stalls == 0
+    np.testing.assert_array_equal(frames[-1].raw, vg.frame(n - 1))
+
+
 def test_faults_lose_only_the_corrupted_frames():
     cfg = VirtualGloveConfig(rate_hz=200.0, baudrate=0, frames=300,
                              faults=("noise", "bitflip", "truncate", "text"), fault_rate=0.2,
