@@ -112,17 +112,32 @@ def find_sequences(root: str | Path) -> list[Path]:
 
 
 def write_frame(frame_dir: str | Path, pointcloud: dict[str, np.ndarray],
-                points: dict[str, np.ndarray] | None = None) -> None:
+                points: dict[str, np.ndarray] | None = None, compressed: bool = False) -> None:
     """Write one HOT frame directory (``pointcloud.npz`` and, if given, ``points.npz``).
 
     Keys listed in POINTCLOUD_KEYS / POINTS_KEYS but not given are stored as absent (not
     written), which readers treat exactly like the reference data's None placeholders.
+    ``compressed``: deflate the archives (``np.savez_compressed``), as the real HOT files are;
+    the arrays read back identical either way.
     """
     d = Path(frame_dir)
     d.mkdir(parents=True, exist_ok=True)
-    np.savez(d / "pointcloud.npz", **{k: np.asarray(v) for k, v in pointcloud.items()})
+    save = np.savez_compressed if compressed else np.savez
+    save(d / "pointcloud.npz", **{k: np.asarray(v) for k, v in pointcloud.items()})
     if points is not None:
-        np.savez(d / "points.npz", **{k: np.asarray(v) for k, v in points.items()})
+        save(d / "points.npz", **{k: np.asarray(v) for k, v in points.items()})
+
+
+def read_split(path: str | Path) -> list[str]:
+    """The names in one split list, in file order: one per line, with or without a final
+    newline, ``\\n`` or ``\\r\\n`` line ends, surrounding blanks and empty lines ignored."""
+    return [x.strip() for x in Path(path).read_text().splitlines() if x.strip()]
+
+
+def format_split(names: list[str]) -> str:
+    """A split list's text as in the real HOT data: one name per line, no newline after the
+    last (the sample's ``*.lst`` files end without one)."""
+    return "\n".join(names)
 
 
 def write_splits(class_dir: str | Path, splits: dict[str, list[str]]) -> None:
@@ -130,4 +145,4 @@ def write_splits(class_dir: str | Path, splits: dict[str, list[str]]) -> None:
     d = Path(class_dir)
     d.mkdir(parents=True, exist_ok=True)
     for name in ("train", "val", "test"):
-        (d / f"{name}.lst").write_text("\n".join(splits.get(name, [])))
+        (d / f"{name}.lst").write_text(format_split(splits.get(name, [])))

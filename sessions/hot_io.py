@@ -29,7 +29,8 @@ import numpy as np
 
 from drivers.glove_convert import default_calibration
 from drivers.glove_spec import COLS, ROWS
-from drivers.hot import HotFormatError, HotSequence, find_sequences, write_frame
+from drivers.hot import (HotFormatError, HotSequence, find_sequences, format_split, read_split,
+                         write_frame)
 from drivers.pointcloud import depth_to_points
 
 from . import format as F
@@ -93,7 +94,7 @@ def _split_of(seq_path: Path, name: str) -> str:
     for split in ("train", "val", "test"):
         p = class_dir / f"{split}.lst"
         try:
-            if name in p.read_text().split():
+            if name in read_split(p):
                 return split
         except OSError:
             continue
@@ -254,7 +255,7 @@ def _export_hot(session_path, root: Path, max_skew_ms: float, progress, claim) -
                 pc = {**{k: v for k, v in streams.items() if k not in extra["pointcloud"]},
                       **extra["pointcloud"]}
                 write_frame(seq_dir / f"Frame{int(numbers[i]):03d}", pc,
-                            extra["points"] if has_pts[i] else None)
+                            extra["points"] if has_pts[i] else None, compressed=True)
                 if progress:
                     progress(1)
             _add_to_split(seq_dir.parent.parent.parent, str(a.get("split") or "test"), str(a["name"]))
@@ -267,13 +268,28 @@ def _export_hot(session_path, root: Path, max_skew_ms: float, progress, claim) -
             raise F.SessionFormatError(f"{session_path}: no camera frame has a glove frame within "
                                        f"{max_skew_ms:g} ms")
         K = s.camera.intrinsics if s.camera.kind == "depth" else None
+        camera_frame = s.camera.points_frame == "camera"
         for j, (c, g) in enumerate(zip(cam.tolist(), gi.tolist())):
             pts = s.camera.points(c) if K is None else depth_to_points(s.camera.depth(c), K)
-            write_frame(seq_dir / f"Frame{j + 1:03d}", {"points": pts, "force": s.glove.force(g)})
+            write_frame(seq_dir / f"Frame{j + 1:03d}",
+                        {"points": _valid_points(pts, camera_frame), "force": s.glove.force(g)},
+                        compressed=True)
             if progress:
                 progress(1)
         _add_to_split(seq_dir.parent.parent.parent, "test", f"{obj}-Sequence001-Depth001")
         return seq_dir
+
+
+def _valid_points(pts: np.ndarray, camera_frame: bool) -> np.ndarray:
+    """(M, 3) float32: the rows of a live cloud that are points, as HOT's clouds hold only
+    measured points. Non-finite rows are dropped and, in the camera frame (metres), rows with
+    z <= 0 (no depth: a prepared cloud's zero padding). float32, not HOT's float64: camera-frame
+    metres from 1 mm depth steps, which float32 resolves to < 0.2 um at 1.5 m; half the bytes."""
+    p = np.asarray(pts, dtype=np.float32).reshape(-1, 3)
+    ok = np.isfinite(p).all(axis=1)
+    if camera_frame:
+        ok &= p[:, 2] > 0
+    return p if ok.all() else p[ok]
 
 
 @contextmanager
@@ -310,10 +326,12 @@ def _add_to_split(class_dir: Path, split: str, name: str) -> None:
         if not p.exists():
             p.write_text("")
     p = class_dir / f"{split if split in ('train', 'val', 'test') else 'test'}.lst"
-    names = [x for x in p.read_text().split("\n") if x]
+    # read and rewritten whole, so a list that ends with or without a newline (or with CRLF)
+    # never glues the new name to its last one; written in the real sample's format
+    names = read_split(p)
     if name not in names:
         names.append(name)
-    p.write_text("\n".join(names))
+    p.write_text(format_split(names))
 
 
 def export_open3d(session_path: str | Path, out_dir: str | Path,

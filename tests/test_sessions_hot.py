@@ -93,6 +93,9 @@ def test_hot_sample_round_trip(hot_sample_seq, tmp_path):
     assert r.returncode == 0, r.stderr
     back = tmp_path / "back" / "000" / "bottle05" / "Sequence001" / "Depth013"
     assert_same_sequence(hot_sample_seq, back)
+    # the split list byte for byte as the sample's (one name per line, no final newline)
+    src_lst = hot_sample_seq.parent.parent.parent / "train.lst"
+    assert (tmp_path / "back" / "000" / "train.lst").read_bytes() == src_lst.read_bytes()
     info = json.loads(run_capture("info", out, "--json").stdout)
     assert info["streams"]["glove"]["frames"] == 16
 
@@ -188,3 +191,76 @@ def test_a_failed_hot_export_leaves_nothing_behind_and_a_retry_works(tmp_path, m
     monkeypatch.setattr(H, "write_frame", real)
     seq = export_hot(sess, tmp_path / "out")
     assert_same_sequence(src, seq)
+
+
+def test_live_export_writes_what_hot_holds(tmp_path):
+    """A live recording's HOT frames hold what real HOT frames hold: measured points only (no
+    pixel without depth, no non-finite or zero-padding row), compressed archives, and float32
+    (camera metres) rather than the session's float64; readable by HotSequence and import-hot."""
+    import zipfile
+
+    from drivers.camera import Intrinsics
+    from drivers.pointcloud import depth_to_points
+    from drivers.synthetic_depth import hand_scene, render_depth_mm
+    from sessions.hot_io import export_hot, import_hot
+    from sessions.writer import SessionWriter
+
+    K = Intrinsics(width=640, height=400, fx=400.0, fy=400.0, cx=319.5, cy=199.5)
+    depth = np.stack([render_depth_mm(K, hand_scene(K), noise_mm=1.0,
+                                      rng=np.random.default_rng(i)) for i in range(3)])
+    depth[1, ::3] = 0                                   # a third of the rows without depth
+    t = 1_000_000_000 + np.arange(3, dtype=np.int64) * 33_000_000
+    w = SessionWriter(tmp_path / "d.h5", camera_kind="depth", depth_shape=depth.shape[1:],
+                      intrinsics=K.to_dict())
+    w.append_glove(np.full((3, 24, 48), 100, np.uint16), t, np.arange(3))
+    w.append_depth(depth, t, t, np.arange(3))
+    w.close()
+    seq = export_hot(tmp_path / "d.h5", tmp_path / "hot")
+    for i, fr in enumerate(HotSequence(seq).frames):
+        path = fr.path / "pointcloud.npz"
+        pts = fr.pointcloud()["points"]
+        assert pts.dtype == np.float32 and np.array_equal(pts, depth_to_points(depth[i], K))
+        with zipfile.ZipFile(path) as z:
+            assert {e.compress_type for e in z.infolist()} == {zipfile.ZIP_DEFLATED}
+        # 640 x 400 at 12 bytes a point is 3.07 MB uncompressed; deflated well under half
+        assert path.stat().st_size < 0.5 * pts.nbytes, (path.stat().st_size, pts.nbytes)
+
+    # a stored float64 cloud with a non-finite row and a prepared cloud's zero padding
+    cloud = np.random.default_rng(0).uniform([-0.2, -0.2, 0.3], [0.2, 0.2, 0.9], (50, 3))
+    cloud[7] = np.nan
+    cloud[40:] = 0.0
+    w = SessionWriter(tmp_path / "p.h5", camera_kind="points", points_dtype="float64")
+    w.append_glove(np.full((1, 24, 48), 100, np.uint16), t[:1], [0])
+    w.append_points([cloud], t[:1], t[:1], [0])
+    w.close()
+    seq = export_hot(tmp_path / "p.h5", tmp_path / "hot2")
+    pts = HotSequence(seq)[0].pointcloud()["points"]
+    keep = np.r_[0:7, 8:40]
+    assert pts.dtype == np.float32 and np.array_equal(pts, cloud[keep].astype(np.float32))
+    # our own import reads the export back (points kept exactly, dtype included)
+    sess = import_hot(seq, tmp_path / "back.h5")
+    with Session(sess) as s:
+        assert np.array_equal(s.camera.points(0), pts) and s.camera.points(0).dtype == np.float32
+
+
+@pytest.mark.parametrize("text", ["a\nb", "a\nb\n", "a\r\nb\r\n", "\na\n\n b \n\n"])
+def test_export_adds_its_name_to_an_existing_split_list(tmp_path, text):
+    """The list is rewritten in the real sample's format (one name per line, no final newline):
+    a list ending with or without a newline (or CRLF) never glues the new name to its last one,
+    and a name already listed is not added twice."""
+    from drivers.hot import read_split
+    from sessions.hot_io import export_hot, import_hot
+
+    sess = import_hot(make_hot_sequence(tmp_path / "src", n=1), tmp_path / "s.h5")
+    lst = tmp_path / "out" / "007" / "train.lst"
+    lst.parent.mkdir(parents=True)
+    lst.write_bytes(text.encode())
+    assert read_split(lst) == ["a", "b"]
+    export_hot(sess, tmp_path / "out")
+    assert lst.read_bytes() == b"a\nb\nmug03-Sequence002-Depth004"
+    assert (tmp_path / "out" / "007" / "val.lst").read_bytes() == b""
+    lst2 = tmp_path / "out2" / "007" / "train.lst"
+    lst2.parent.mkdir(parents=True)
+    lst2.write_bytes(text.replace("b", "mug03-Sequence002-Depth004").encode())
+    export_hot(sess, tmp_path / "out2")
+    assert lst2.read_bytes() == b"a\nmug03-Sequence002-Depth004"
