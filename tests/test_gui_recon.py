@@ -99,7 +99,7 @@ def test_open_scrub_toggle_and_play(qtbot, window, reconstructed):
             assert np.allclose(sc.meshes["hand"][0], apply(T, r.hand(i).vertices), atol=1e-5)
             assert np.array_equal(sc.contact, r.contact(i))
             assert f"camera #{int(r.camera_index[i])}" in v.frame_label.text()
-            assert all(c.value() == i for c in v.cursors)
+            assert all(c.value() == i + 1 for c in v.cursors)     # frames count from 1
         assert len(v.energy_curves["total"].getData()[0]) == FRAMES
 
         # before / after: different hands, side by side shows both views (the untrained

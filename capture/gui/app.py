@@ -23,6 +23,13 @@ QDockWidget::title { padding: 4px 8px; font-weight: 600; }
 
 
 SCREENSHOT_WAIT_S = 30.0   # longest wait for the devices' first frames before a screenshot
+OFFSCREEN_NOISE = frozenset(f"This plugin does not support {what}" for what in (
+    "propagateSizeHints()", "raise()", "lower()", "grabbing the keyboard", "grabbing the mouse",
+    "setting window opacity", "setting window masks"))
+"""Warnings of Qt's offscreen platform about window-manager features it has none of (sizing
+hints, stacking, grabs): every window shown offscreen prints some, and none means anything
+for the app. Only these exact texts are dropped, only on that platform."""
+_QT_MESSAGES = {"next": None}
 
 
 class NoDisplayError(RuntimeError):
@@ -55,6 +62,7 @@ def make_app(argv: list[str] | None = None):
 
         QtCore.QCoreApplication.setAttribute(QtCore.Qt.ApplicationAttribute.AA_ShareOpenGLContexts)
         app = QtWidgets.QApplication(list(argv or [sys.argv[0]]))
+    install_message_filter(app)
     app.setApplicationName("ViTaM capture")
     app.setStyle("Fusion")
     pal = QtGui.QPalette()
@@ -74,6 +82,32 @@ def make_app(argv: list[str] | None = None):
     pg.setConfigOptions(antialias=True, background=(20, 22, 27), foreground=(200, 204, 212),
                         imageAxisOrder="row-major")
     return app
+
+
+def _qt_message(mode, context, message: str) -> None:
+    """Qt's message handler while the app runs offscreen: drops OFFSCREEN_NOISE, passes the
+    rest on (to the handler installed before, else to stderr as Qt's own handler writes it)."""
+    from PySide6 import QtCore
+
+    if mode == QtCore.QtMsgType.QtWarningMsg and message in OFFSCREEN_NOISE:
+        return
+    nxt = _QT_MESSAGES["next"]
+    if nxt is not None:
+        nxt(mode, context, message)
+    else:
+        sys.stderr.write(QtCore.qFormatLogMessage(mode, context, message) + "\n")
+
+
+def install_message_filter(app) -> None:
+    """Silence the offscreen platform's harmless warnings (OFFSCREEN_NOISE); other platforms
+    and every other message are left as they are."""
+    from PySide6 import QtCore
+
+    if app.platformName() != "offscreen":
+        return
+    prev = QtCore.qInstallMessageHandler(_qt_message)
+    if prev is not _qt_message:       # not twice in the chain (make_app runs once per window)
+        _QT_MESSAGES["next"] = prev
 
 
 def open_window(*, demo: bool, sessions_dir, glove, camera, refresh_hz: float, size,

@@ -54,6 +54,7 @@ class CalibrationTab(QtWidgets.QWidget):
         super().__init__()
         self.window = window
         self.tare_result = None
+        self.tare_task = None
         self.sync_result = None
         self.extrinsics_result = None
         self.layout_ = default_layout()
@@ -66,6 +67,11 @@ class CalibrationTab(QtWidgets.QWidget):
         self.tare_seconds.setSuffix(" s")
         self.tare_button = QtWidgets.QPushButton("Tare now")
         self.tare_button.clicked.connect(self.start_tare)
+        self.tare_cancel_button = QtWidgets.QPushButton("Cancel")
+        self.tare_cancel_button.setToolTip("Stop the tare: nothing is kept, the calibration in "
+                                           "use stays as it was")
+        self.tare_cancel_button.setEnabled(False)
+        self.tare_cancel_button.clicked.connect(self.cancel_tare)
         self.tare_progress = QtWidgets.QProgressBar()
         self.tare_progress.setRange(0, 100)
         self.tare_progress.setValue(0)
@@ -92,6 +98,7 @@ class CalibrationTab(QtWidgets.QWidget):
         tl.addWidget(self.tare_button, 1, 2)
         tl.addWidget(QtWidgets.QLabel("Start"), 2, 0)
         tl.addWidget(self.tare_start, 2, 1)
+        tl.addWidget(self.tare_cancel_button, 2, 2)
         tl.addWidget(self.tare_drift, 3, 0, 1, 3)
         tl.addWidget(self.tare_progress, 4, 0, 1, 3)
         tl.addWidget(self.tare_label, 5, 0, 1, 3)
@@ -255,31 +262,59 @@ class CalibrationTab(QtWidgets.QWidget):
             return None
         glove = None if job.recording else self.window.hub.glove
         self.tare_button.setEnabled(False)
+        self.tare_cancel_button.setEnabled(True)
         self.tare_progress.setValue(0)
         self.tare_label.setText("taring \u2026 keep the hand still" if glove is not None
                                 else f"taring from {Path(job.recording).name} \u2026")
 
         def work(task):
-            return run_tare(job, glove=glove, progress=task.report,
-                            cancelled=lambda: task.cancelled)
+            outcome = run_tare(job, glove=glove, progress=task.report,
+                               cancelled=lambda: task.cancelled)
+            # cancelled after the frames were in (a recording is read in one go): drop it
+            return None if task.cancelled else outcome
 
         def finished(outcome):
-            self.tare_result = outcome.result
+            self.tare_task = None
             self.tare_button.setEnabled(True)
+            self.tare_cancel_button.setEnabled(False)
+            if outcome is None:
+                self._tare_cancelled()
+                return
+            self.tare_result = outcome.result
             self.tare_progress.setValue(100)
             drift = "; drift tracking on" if outcome.calibration.drift else ""
             self.tare_label.setText(outcome.result.summary() + drift)
             self._apply(outcome.calibration, outcome.result.reasons)
 
         def failed(msg):
+            cancelled = task.cancelled
+            self.tare_task = None
             self.tare_button.setEnabled(True)
+            self.tare_cancel_button.setEnabled(False)
+            if cancelled:                 # the recording stopped at Cancel: not an error
+                self._tare_cancelled()
+                return
             self.tare_progress.setValue(0)
             self.tare_label.setText(f"tare failed: {msg}")
             self.window.show_error("Tare", msg)
 
-        return run_in_background(work, finished, failed,
+        task = run_in_background(work, finished, failed,
                                  lambda f: self.tare_progress.setValue(int(round(100 * f))),
                                  name="tare")
+        self.tare_task = task
+        return task
+
+    def cancel_tare(self) -> None:
+        """Stop the running tare (within one 0.25 s recording step): nothing is kept and the
+        calibration in use stays as it was."""
+        if self.tare_task is not None:
+            self.tare_task.cancel()
+            self.tare_cancel_button.setEnabled(False)
+            self.tare_label.setText("cancelling the tare \u2026")
+
+    def _tare_cancelled(self) -> None:
+        self.tare_progress.setValue(0)
+        self.tare_label.setText("tare cancelled: the calibration in use is unchanged")
 
     # ---- files -----------------------------------------------------------------------------------
     def load_calibration(self, path: str) -> bool:

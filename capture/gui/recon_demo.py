@@ -75,7 +75,7 @@ def demo_main(folder: str, model: str | None, queue, stop_event, app_nice: int |
 
 def start_recon_demo(win, model: str | None, on_error=None):
     """Make the demo session (in a child process) and reconstruct it in the worker."""
-    from .recon_worker import ProcessJob
+    from .recon_worker import ProcessJob, when_server_ready
 
     tmp = Path(tempfile.mkdtemp(prefix="vitam-gui-demo-"))
     win.destroyed.connect(lambda *_: shutil.rmtree(tmp, ignore_errors=True))
@@ -97,7 +97,16 @@ def start_recon_demo(win, model: str | None, on_error=None):
     job = ProcessJob(demo_main, (str(tmp), model), name="demo", parent=win)
     job.message.connect(message)
     job.crashed.connect(failed)
-    return job.start()
+
+    def start() -> None:
+        import shiboken6
+
+        if shiboken6.isValid(win) and win.isVisible():   # not once the window has closed
+            job.start()
+
+    # started once the fork server has preloaded (in the background), not on the GUI thread
+    when_server_ready(start)
+    return job
 
 
 def run_app_on_tab(tab: str = "views", demo: bool = False, screenshot: str | None = None,

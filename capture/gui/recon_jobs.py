@@ -60,6 +60,14 @@ def _limit_threads(threads: int | None) -> None:
         torch.set_num_threads(int(threads))
 
 
+def ready(queue=None, stop_event=None, app_nice: int | None = None) -> None:
+    """A child that does nothing but say goodbye (``("finished", {pid})`` when given a queue).
+    ``recon_worker.start_server`` forks it once: the fork server forks only after its preload,
+    so once this child has started, real jobs start at once."""
+    if queue is not None:
+        queue.put(("finished", {"pid": os.getpid()}))
+
+
 # ---- batch ------------------------------------------------------------------------------------
 def batch_main(sessions: list[str], config: dict, queue, cancel_event, resume: bool = False,
                force: bool = False, out_dir: str | None = None, app_nice: int | None = None

@@ -7,8 +7,9 @@
   frame's metrics when the session has ground truth.
 - **Batch**: ``run_batch(paths)`` reconstructs sessions in a child process
   (``recon_jobs.batch_main`` through ``recon_worker.ProcessJob``) with a progress bar, cancel
-  (clean, after the current frame) and resume; the frames appear in the view as they are
-  written (the result file is SWMR).
+  (clean, after the current frame), resume and redo (from the start, replacing the result,
+  after a confirmation), into the output folder chosen in the tab (default: beside each
+  session); the frames appear in the view as they are written (the result file is SWMR).
 - **Near-live**: while the app records and near-live is on, a niced child follows the live file
   and the view shows its newest reconstructed frame with how far behind live it is.
 
@@ -16,6 +17,8 @@ The reconstruction itself is ``recon.reconstruct``; this module only wires and d
 """
 from __future__ import annotations
 
+import os
+import re
 import time
 from collections import deque
 from pathlib import Path
@@ -26,7 +29,7 @@ from PySide6 import QtCore, QtWidgets
 
 from .recon_data import HAND_MODES, ResultData
 from .recon_scene import Scene, SceneView
-from .recon_worker import ProcessJob
+from .recon_worker import ProcessJob, start_server, stop_server_start
 from .workers import run_in_background
 
 SPEEDS = (0.25, 0.5, 1.0, 2.0)
@@ -36,6 +39,30 @@ ENERGY_PENS = {"E": (250, 170, 60), "B": (120, 200, 255), "L_r": (180, 120, 255)
 NEARLIVE_THREADS = 1
 """Torch threads of the near-live child: one core for it, the other for recorder and app."""
 LATENCY_WINDOW = 300
+TURN_CHOICES = ((1, "1 reading (fast)"), (2, "2 readings"), (4, "4 readings (most accurate)"))
+"""The network's test-time turns a run started here may use (``ReconstructConfig.turns``;
+docs/network.md, "Test-time turns": 4 costs about 3.5x the network's time). Near-live always
+reads once: it has to keep up with the recording."""
+_TAB_FOLDER = object()
+"""``run_batch``'s default output folder: the one chosen in the tab."""
+UI_WORDS = ((r"--resume to continue or --force to start again",
+             "Resume continues it, Redo starts again"),
+            (r"--force to start again", "Redo starts again"),
+            (r"--force to redo it with these, or --out another folder",
+             "Redo reconstructs it again with these settings, or choose another output folder"),
+            (r"--force to redo", "Redo reconstructs it again"),
+            (r"(use )?--force to replace it", "Redo replaces it"),
+            (r"\(--resume continues\)", "(Resume continues)"),
+            (r"then --resume", "then Resume"),
+            (r"--force\b", "Redo"), (r"--resume\b", "Resume"), (r"--out\b", "the output folder"))
+"""The pipeline's reasons name the command line's flags; the tab names its own buttons."""
+
+
+def ui_reason(text: str) -> str:
+    """A reason of ``recon.reconstruct`` in the tab's words (Redo, Resume, output folder)."""
+    for pattern, words in UI_WORDS:
+        text = re.sub(pattern, words, text)
+    return text
 
 
 _WARM = {"task": None}
@@ -44,6 +71,7 @@ _WARM = {"task": None}
 def warm_up() -> None:
     """Import the reconstruction modules (torch among them) in a background thread once, so
     that no later call on the GUI thread pays for it."""
+    start_server()
     if _WARM["task"] is None:
         def work(task):
             import importlib
@@ -78,6 +106,8 @@ class ReconView(QtWidgets.QWidget):
         self.batch_sessions: list[str] = []
         self.batch_results: dict[int, dict] = {}
         self.batch_current: int | None = None
+        self.batch_out: str | None = None         # the run's output folder (None: beside)
+        self._replacing: dict[str, int] = {}      # result path -> inode it had before a redo
         self.nearlive: ProcessJob | None = None
         self.nearlive_frames = 0
         self.nearlive_skipped = 0
@@ -226,6 +256,20 @@ class ReconView(QtWidgets.QWidget):
         self.resume_button.setEnabled(False)
         self.resume_button.setToolTip("Continue the cancelled or interrupted run where it stopped")
         self.resume_button.clicked.connect(self.resume_batch)
+        self.redo_button = QtWidgets.QPushButton("Redo\u2026")
+        self.redo_button.setEnabled(False)
+        self.redo_button.setToolTip("Reconstruct again from the first frame, replacing the "
+                                    "existing result (asks first)")
+        self.redo_button.clicked.connect(lambda: self.redo())
+        self.redo_box: QtWidgets.QMessageBox | None = None
+        self.out_edit = QtWidgets.QLineEdit()
+        self.out_edit.setPlaceholderText("beside the session")
+        self.out_edit.setToolTip("Folder of the results (S.recon.h5) of runs started here; "
+                                 "empty: beside each session")
+        self.out_edit.textChanged.connect(lambda _: self._update_controls())
+        out_browse = QtWidgets.QToolButton(text="\u2026")
+        out_browse.setToolTip("Choose the output folder")
+        out_browse.clicked.connect(self._out_dialog)
         self.batch_status = QtWidgets.QLabel("")
         self.batch_status.setTextFormat(QtCore.Qt.TextFormat.RichText)
         self.nearlive_check = QtWidgets.QCheckBox("near-live while recording")
@@ -237,6 +281,7 @@ class ReconView(QtWidgets.QWidget):
         runs.addWidget(self.progress, 2)
         runs.addWidget(self.cancel_button)
         runs.addWidget(self.resume_button)
+        runs.addWidget(self.redo_button)
         runs.addWidget(self.batch_status, 1)
         runs.addSpacing(16)
         runs.addWidget(self.nearlive_check)
@@ -249,7 +294,24 @@ class ReconView(QtWidgets.QWidget):
         lay.addWidget(split, 1)
         lay.addLayout(timeline)
         lay.addLayout(runs)
+        self.turns_box = QtWidgets.QComboBox()
+        for n, label in TURN_CHOICES:
+            self.turns_box.addItem(label, n)
+        self.turns_box.setToolTip("How often the network reads each frame (turned about the "
+                                  "vertical, then averaged): more readings are more accurate "
+                                  "and take about as many times longer. Near-live reads once.")
+        outs = QtWidgets.QHBoxLayout()
+        outs.addWidget(QtWidgets.QLabel("Results of runs started here go to"))
+        outs.addWidget(self.out_edit, 1)
+        outs.addWidget(out_browse)
+        outs.addSpacing(16)
+        outs.addWidget(QtWidgets.QLabel("Network:"))
+        outs.addWidget(self.turns_box)
+        lay.addLayout(outs)
         self._update_controls()
+        # The first job's start() would wait for the fork server's preload (torch, ~2 s) on
+        # the GUI thread: start the server now, in the background.
+        start_server()
 
     @property
     def note(self) -> str:
@@ -271,7 +333,14 @@ class ReconView(QtWidgets.QWidget):
     def open(self, path: str | Path, on_done=None):
         """Open a session's reconstruction (a session file or a ``.recon.h5``) in the
         background; errors become a message (``error``)."""
+        out = self.output_folder()
+
         def work(task):
+            from sessions.reconstruction import SUFFIX, result_path
+
+            rp = result_path(path, out) if out else None
+            if rp is not None and not str(path).endswith(SUFFIX) and rp.exists():
+                return ResultData(Path(path), rp)     # a session's result in the output folder
             return ResultData.open(path)
 
         def done(data: ResultData) -> None:
@@ -375,7 +444,7 @@ class ReconView(QtWidgets.QWidget):
             self.slider.setValue(i)
             self.slider.blockSignals(False)
         for c in self.cursors:
-            c.setValue(i)
+            c.setValue(i + 1)              # the plots count frames from 1, as the labels
         ts = d.recon.timestamps
         self.frame_label.setText(f"frame {i + 1} / {d.frames}  camera #{d.camera_index(i)}  "
                                  f"t {ts[i]:.2f} s")
@@ -414,7 +483,8 @@ class ReconView(QtWidgets.QWidget):
             return
         t = d.table()
         self._table = t
-        x = np.arange(len(t["hand_change_mm"]), dtype=float)
+        # result frame numbers from 1, as the timeline's and the frame info's "frame N"
+        x = np.arange(1, len(t["hand_change_mm"]) + 1, dtype=float)
         for k, c in self.energy_curves.items():
             y = np.asarray(t.get(k, np.full(len(x), np.nan)), float)[: len(x)]
             c.setData(x, y)
@@ -422,7 +492,7 @@ class ReconView(QtWidgets.QWidget):
         self.change_curve.setData(x, t["hand_change_mm"])
         # The x range is set, not auto-ranged: the linked plots and cursor lines keep pyqtgraph's
         # auto-range at its first (empty) extent.
-        self.energy_plot.setXRange(0, max(len(x) - 1, 1), padding=0.02)
+        self.energy_plot.setXRange(1, max(len(x), 2), padding=0.02)
         for p in (self.energy_plot, self.pairs_plot, self.change_plot):
             p.enableAutoRange(axis="y")
 
@@ -506,7 +576,7 @@ class ReconView(QtWidgets.QWidget):
         """The ReconstructConfig fields (a plain dict) of runs started here. Validated by the
         child process (``ReconstructConfig.from_dict``): building the config imports torch,
         which the GUI thread never waits for."""
-        kw = dict(self.config_overrides)
+        kw = {"turns": int(self.turns_box.currentData()), **self.config_overrides}
         if self.model_path:
             kw["model"] = str(self.model_path)
         kw.update(extra)
@@ -516,9 +586,24 @@ class ReconView(QtWidgets.QWidget):
         super().showEvent(event)
         warm_up()
 
-    def run_batch(self, sessions: list[str], resume: bool = False, force: bool = False):
-        """Reconstruct ``sessions`` in a child process; returns the ProcessJob (None when a run
-        is already going or the settings are bad: a message says why)."""
+    def output_folder(self) -> str | None:
+        """The folder chosen for the results of runs started here (absolute); None: beside
+        each session."""
+        text = self.out_edit.text().strip()
+        return str(Path(text).expanduser().absolute()) if text else None
+
+    def _out_dialog(self) -> None:
+        path = QtWidgets.QFileDialog.getExistingDirectory(self, "Output folder of the results",
+                                                          self.out_edit.text().strip())
+        if path:
+            self.out_edit.setText(path)
+
+    def run_batch(self, sessions: list[str], resume: bool = False, force: bool = False,
+                  out_dir=_TAB_FOLDER):
+        """Reconstruct ``sessions`` in a child process into ``out_dir`` (None: beside each
+        session; default: the tab's output folder); ``force`` replaces existing results.
+        Returns the ProcessJob (None when a run is already going or the settings are bad: a
+        message says why)."""
         from .recon_jobs import batch_main
 
         if self.batch is not None and self.batch.running:
@@ -528,12 +613,22 @@ class ReconView(QtWidgets.QWidget):
         if not sessions:
             self.error.emit("Reconstruction", "Select one or more sessions first.")
             return None
+        if out_dir is _TAB_FOLDER:
+            out_dir = self.output_folder()
+        if out_dir is not None and Path(out_dir).exists() and not Path(out_dir).is_dir():
+            self.error.emit("Reconstruction", f"The output folder {out_dir} is a file: choose "
+                                              f"a folder (or leave it empty: beside the session).")
+            return None
         cfg = self.run_config()
         warm_up()
         self.batch_sessions = sessions
         self.batch_results = {}
         self.batch_current = None
-        job = ProcessJob(batch_main, (sessions, cfg), {"resume": resume, "force": force},
+        self.batch_out = out_dir
+        if not force:
+            self._replacing = {}
+        job = ProcessJob(batch_main, (sessions, cfg),
+                         {"resume": resume, "force": force, "out_dir": out_dir},
                          name="reconstruction", parent=self)
         job.message.connect(self._batch_message)
         job.ended.connect(lambda code: self._batch_ended(None))
@@ -557,7 +652,64 @@ class ReconView(QtWidgets.QWidget):
         """Run again, continuing unfinished result files, for the sessions not done yet."""
         todo = [s for k, s in enumerate(self.batch_sessions)
                 if self.batch_results.get(k, {}).get("status") not in ("done", "up-to-date")]
-        return self.run_batch(todo or self.batch_sessions, resume=True)
+        return self.run_batch(todo or self.batch_sessions, resume=True, out_dir=self.batch_out)
+
+    def redo_sessions(self) -> list[str]:
+        """What Redo reconstructs again: the last run's sessions when the shown reconstruction
+        is one of them (or none is shown), else the shown reconstruction's session."""
+        d = self.data
+        if d is not None and str(d.session_path) not in self.batch_sessions:
+            return [str(d.session_path)]
+        return list(self.batch_sessions)
+
+    def redo(self, sessions: list[str] | None = None):
+        """Reconstruct ``sessions`` (default: ``redo_sessions()``) again from the first frame
+        into the output folder, replacing their results: asks first when a result exists
+        (returns the question box, ``redo_box``; its Redo button starts the run), else starts
+        at once (returns the ProcessJob). None when nothing can be redone (a message says
+        why)."""
+        from sessions.reconstruction import result_path
+
+        if self.batch is not None and self.batch.running:
+            self.error.emit("Reconstruction", "A reconstruction is already running: cancel it first.")
+            return None
+        sessions = [str(s) for s in (sessions if sessions is not None else self.redo_sessions())]
+        if not sessions:
+            self.error.emit("Reconstruction", "Open a reconstruction or select sessions first.")
+            return None
+        out = self.output_folder()
+        existing = [result_path(s, out) for s in sessions]
+        existing = [r for r in existing if r.exists()]
+        if not existing:                      # nothing to replace: nothing to confirm
+            return self._redo_confirmed(sessions, out)
+        names = ", ".join(r.name for r in existing[:3]) + (f" and {len(existing) - 3} more"
+                                                             if len(existing) > 3 else "")
+        folders = {r.parent for r in existing}
+        where = f"in {existing[0].parent}" if len(folders) == 1 else "beside the sessions"
+        box = QtWidgets.QMessageBox(
+            QtWidgets.QMessageBox.Icon.Question, "Redo the reconstruction",
+            f"Reconstruct {len(sessions)} session(s) again from the first frame?\n\n"
+            f"This replaces {names} {where}: the frames reconstructed so far are lost.",
+            QtWidgets.QMessageBox.StandardButton.Cancel, self)
+        go = box.addButton("Redo", QtWidgets.QMessageBox.ButtonRole.DestructiveRole)
+        box.setDefaultButton(QtWidgets.QMessageBox.StandardButton.Cancel)
+        box.setWindowModality(QtCore.Qt.WindowModality.WindowModal)
+        box.buttonClicked.connect(lambda b: self._redo_confirmed(sessions, out) if b is go else None)
+        box.open()                            # not exec(): the event loop (and the views) go on
+        self.redo_box = box
+        return box
+
+    def _redo_confirmed(self, sessions: list[str], out: str | None):
+        from sessions.reconstruction import result_path
+
+        self.redo_box = None
+        targets = {str(result_path(s, out)) for s in sessions}
+        # The results being replaced: the view lets go of them and follows the new files only
+        # once the run has put them in place (a different inode).
+        self._replacing = {t: os.stat(t).st_ino for t in targets if os.path.exists(t)}
+        if self.data is not None and str(self.data.result_path) in targets:
+            self.close_data()
+        return self.run_batch(sessions, force=True, out_dir=out)
 
     def _batch_message(self, kind: str, p: dict) -> None:
         n = max(len(self.batch_sessions), 1)
@@ -576,16 +728,17 @@ class ReconView(QtWidgets.QWidget):
             self.batch_results[p["index"]] = p
             if p.get("status") in ("skipped", "failed"):
                 self.error.emit("Reconstruction", f"{Path(p['session']).name} {p['status']}: "
-                                                  f"{p.get('reason', '')}")
+                                                  f"{ui_reason(p.get('reason', ''))}")
             self.refresh_data()
         elif kind == "error":
+            msg = ui_reason(p["message"])
             if p["index"] >= 0:
-                self.batch_results[p["index"]] = {"status": "failed", "reason": p["message"]}
-                self.error.emit("Reconstruction", f"{Path(p['session']).name}: {p['message']}")
+                self.batch_results[p["index"]] = {"status": "failed", "reason": msg}
+                self.error.emit("Reconstruction", f"{Path(p['session']).name}: {msg}")
             else:                          # the run could not start (e.g. no model)
                 for k in range(len(self.batch_sessions)):
-                    self.batch_results[k] = {"status": "failed", "reason": p["message"]}
-                self.error.emit("Reconstruction", p["message"])
+                    self.batch_results[k] = {"status": "failed", "reason": msg}
+                self.error.emit("Reconstruction", msg)
         elif kind == "finished":
             pass
 
@@ -597,6 +750,7 @@ class ReconView(QtWidgets.QWidget):
             return
         tries = {"n": 0}
         job = self.batch
+        old_inode = self._replacing.get(str(Path(out)))
 
         def current() -> bool:
             return self.batch is job and job.running and self.batch_current is not None and \
@@ -614,7 +768,9 @@ class ReconView(QtWidgets.QWidget):
         def work(task):
             # off the GUI thread: opening imports the pipeline's input stage (and torch)
             try:
-                return ResultData(Path(session), Path(out)) if Path(out).exists() else None
+                if not Path(out).exists() or os.stat(out).st_ino == old_inode:
+                    return None     # not there yet, or still the result a redo replaces
+                return ResultData(Path(session), Path(out))
             except Exception:       # the file is being created or replaced: try again
                 return None
 
@@ -639,7 +795,11 @@ class ReconView(QtWidgets.QWidget):
             self.progress.setFormat(("cancelled: " if counts.get("cancelled") else "finished: ") + text)
             if not counts.get("cancelled"):
                 self.progress.setValue(1000)
-            self.batch_status.setText(text)
+            # why a result was left as it was (e.g. "already reconstructed; Redo ...")
+            kept = [ui_reason(r["reason"]) for r in results
+                    if r.get("status") == "up-to-date" and r.get("reason")]
+            self.batch_status.setText(text + (f" ({kept[0]})" if kept else ""))
+        self._replacing = {}
         self.refresh_data()
         self.batch_finished.emit(results)
         self._update_controls()
@@ -652,7 +812,7 @@ class ReconView(QtWidgets.QWidget):
         if not self.nearlive_check.isChecked():
             return None
         self.nearlive_stop()
-        cfg = self.run_config(threads=NEARLIVE_THREADS)
+        cfg = self.run_config(threads=NEARLIVE_THREADS, turns=1)
         self.nearlive_config = cfg
         self.nearlive_frames = self.nearlive_skipped = 0
         self.nearlive_latency_s.clear()
@@ -767,12 +927,14 @@ class ReconView(QtWidgets.QWidget):
         unfinished = any(self.batch_results.get(k, {}).get("status") not in ("done", "up-to-date", "skipped")
                          for k in range(len(self.batch_sessions)))
         self.resume_button.setEnabled(not running and bool(self.batch_sessions) and unfinished)
+        self.redo_button.setEnabled(not running and bool(self.redo_sessions()))
 
     def shutdown(self) -> None:
         """Stop the children (the window is closing): a batch leaves a resumable file."""
         for job in (self.batch, self.nearlive):
             if job is not None and job.running:
                 job.shutdown()
+        stop_server_start()                # a preload nobody will use: do not wait for it
         self.close_data()
 
     def grab_gl(self):

@@ -8,12 +8,18 @@ code, the OOM killer) becomes one ``crashed`` signal with its exit code; the app
 Children come from a *forkserver* (Linux): a fresh interpreter started once, which has imported
 torch and the pipeline (no Qt, no threads or locks of the app); each job is a fork of it, so a
 run starts in a fraction of a second instead of re-importing torch. Elsewhere: spawn.
+
+The server is started when the Reconstruction tab is built (``start_server``, a background
+task): the first ``Process.start()`` waits until the server has imported ``PRELOAD`` (~2 s),
+and that wait must not fall on the GUI thread when the first job starts.
 """
 from __future__ import annotations
 
 import multiprocessing as mp
 import os
 import queue as _queue
+import signal
+import threading
 from typing import Callable
 
 from PySide6 import QtCore
@@ -24,18 +30,107 @@ PRELOAD = ("capture.gui.recon_child", "numpy", "torch", "scipy.spatial", "h5py",
 """Imported once by the fork server, before any job (``recon_child`` first: it lowers the
 server's priority)."""
 _CTX = {"ctx": None}
+_CTX_LOCK = threading.Lock()      # context() is called from the GUI thread and the server task
+_SERVER = {"task": None, "stopping": False}
+_SERVER_READY = threading.Event()
+"""Set once the fork server has forked a child, i.e. its preload is over."""
 
 
 def context():
     """The multiprocessing context of every job (one fork server per app)."""
-    if _CTX["ctx"] is None:
-        if "forkserver" in mp.get_all_start_methods():
-            ctx = mp.get_context("forkserver")
-            ctx.set_forkserver_preload(list(PRELOAD))
-        else:
-            ctx = mp.get_context("spawn")
-        _CTX["ctx"] = ctx
-    return _CTX["ctx"]
+    with _CTX_LOCK:
+        if _CTX["ctx"] is None:
+            if "forkserver" in mp.get_all_start_methods():
+                ctx = mp.get_context("forkserver")
+                ctx.set_forkserver_preload(list(PRELOAD))
+            else:
+                ctx = mp.get_context("spawn")
+            _CTX["ctx"] = ctx
+        return _CTX["ctx"]
+
+
+def server_ready() -> bool:
+    """True when jobs start without waiting for the fork server (its preload is over, or
+    there is no fork server: spawn)."""
+    return _SERVER_READY.is_set() or context().get_start_method() != "forkserver"
+
+
+def start_server():
+    """Start the fork server and wait for its preload in a background task (idempotent), so
+    that no job's ``start()`` on the GUI thread waits for it. Returns the task, None when
+    there is nothing to wait for (ready already, or spawn)."""
+    if server_ready():
+        return None
+    task = _SERVER["task"]
+    if task is not None and not task.finished.is_set():
+        return task
+    from .workers import run_in_background
+
+    ctx = context()
+    _SERVER["stopping"] = False
+
+    def work(task) -> bool:
+        from multiprocessing import forkserver
+
+        from .recon_jobs import ready     # a module the server preloads, safe to import here
+
+        try:
+            forkserver.ensure_running()   # spawns the server; it starts its preload
+            # The server forks only once its preload is over: this start() is the wait.
+            p = ctx.Process(target=ready, name="recon-server-ready", daemon=True)
+            p.start()
+            p.join(10.0)
+        except (EOFError, OSError):
+            if _SERVER["stopping"]:       # the app is closing and ended the server
+                return False
+            raise
+        _SERVER_READY.set()
+        return True
+
+    _SERVER["task"] = run_in_background(work, name="recon-fork-server")
+    return _SERVER["task"]
+
+
+def when_server_ready(fn: Callable[[], None]) -> None:
+    """Call ``fn()`` on the GUI thread once jobs start without waiting (at once when they
+    already do)."""
+    task = start_server()
+    if task is None:
+        fn()
+        return
+    called = {"done": False}
+
+    def once(*_) -> None:
+        # not once the app has ended the server (closing); after a failure the job's own
+        # start() tries again (and reports)
+        if not called["done"] and not _SERVER["stopping"]:
+            called["done"] = True
+            fn()
+
+    task.done.connect(once)
+    task.failed.connect(once)
+    if task.finished.is_set():     # it ended before the connections: its signal is gone
+        QtCore.QTimer.singleShot(0, once)
+
+
+def stop_server_start() -> None:
+    """The app is closing: a fork server still busy with its preload is ended (nothing will be
+    forked from it any more), so that the close does not wait for that preload. A ready server
+    is left alone: it exits with the app."""
+    task = _SERVER["task"]
+    if task is None or task.finished.is_set() or _SERVER_READY.is_set():
+        return
+    from multiprocessing import forkserver
+
+    pid = getattr(forkserver._forkserver, "_forkserver_pid", None)   # no public accessor
+    if pid:
+        _SERVER["stopping"] = True
+        try:
+            os.kill(pid, signal.SIGTERM)
+        except OSError:
+            pass
+
+
 FAREWELLS = ("finished", "stopped")
 """Messages a child sends last on a normal exit."""
 
