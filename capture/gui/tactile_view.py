@@ -7,7 +7,7 @@ the limits of ``SCALES`` for the chosen quantity:
 
 - raw:     0 .. 4095 ADC counts (the 12-bit range),
 - voltage: 0 .. 5.02 V (the ADC full scale, 2.51 V x 2),
-- force:   0 .. F_max calibration force units, F_max picked from ``FORCE_RANGES`` (default 50);
+- force:   0 .. F_max calibration force units, F_max picked from ``FORCE_RANGES`` (default 20);
            values above the limit draw in the top colour.
 
 Cells without a taxel are drawn dark grey; taxels masked by the calibration (dead, stuck or
@@ -28,8 +28,11 @@ from drivers.glove_layout import GloveLayout, default_layout
 from drivers.glove_spec import ADC_MAX, COLS, ROWS, V_FULL_SCALE
 from .plot_items import SteppedYRange, set_image
 
-FORCE_RANGES = (10.0, 50.0, 200.0, 1000.0)
-DEFAULT_FORCE_MAX = 50.0
+FORCE_RANGES = (10.0, 20.0, 50.0, 200.0, 1000.0)
+DEFAULT_FORCE_MAX = 20.0
+"""The default top of the force scale: a real glove's strongest taxel in a grasp is ~12 N (the
+real HOT sample's 0.012 HOT units; the virtual glove's press peaks there too), which then
+draws orange-yellow, and the weak contacts still show."""
 SCALES = {  # quantity -> (low, high, unit)
     "raw": (0.0, float(ADC_MAX), "counts"),
     "voltage": (0.0, float(V_FULL_SCALE), "V"),
