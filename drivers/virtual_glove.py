@@ -341,7 +341,10 @@ class VirtualGlove:
         from types import SimpleNamespace
 
         def comports():
-            if self.path is None:
+            # from the first moment of unplug(): a reader that reconnects while the pty is
+            # still closing must not be shown the old path (a parallel process may already
+            # hold a new pty under that name)
+            if self.path is None or self.unplugged:
                 return []
             return [SimpleNamespace(device=self.path, vid=0x10C4, pid=0xEA60,
                                     serial_number=serial_number, description=description,
