@@ -13,13 +13,15 @@ from helpers import recon_data as R
 
 def test_eval_reconstruct_json(tiny_box_sim, capsys):
     rc = main(["eval", "reconstruct", "--data", str(tiny_box_sim), "--split", "all",
-               "--max-sequences", "2", "--model", str(R.checkpoint()), "--json"])
+               "--max-sequences", "2", "--model", str(R.checkpoint()), "--json",
+               "--turns", "2", "--threads", "2"])   # (2 threads: torch's own on 2 cores)
     out = capsys.readouterr().out
     assert rc == 0, out
     res = json.loads(out.strip().splitlines()[-1],        # strict JSON: no NaN
                      parse_constant=lambda c: pytest.fail(f"{c} in --json output"))
     assert set(res) >= {"net", "tactile", "fixed", "ms_per_frame", "frames", "per_category"}
     assert res["frames"] == 2 * R.FRAMES
+    assert res["config"]["turns"] == 2 and res["config"]["threads"] == 2   # as asked, stored
     for s in ("net", "tactile", "fixed"):
         r = res[s]
         assert r["frames"] == 2 * R.FRAMES and r["mpjpe_mm"] > 0 and r["pd_mm"] >= 0

@@ -25,6 +25,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--chunk", type=integer(min=1),
                    help="frames refined per batch (default: ReconstructConfig's)")
     add_pipeline_arguments(p)
+    p.add_argument("--threads", type=integer(min=1), help="torch threads (default: torch's own)")
     p.add_argument("--iou-samples", type=integer(min=100_000), default=100_000)
     p.add_argument("--per-sequence", action="store_true",
                    help="also print each sequence's table (the JSON always has per_sequence)")
@@ -47,7 +48,7 @@ def run(args) -> int:
 
     if missing_dir(args.data):
         raise CommandError(f"--data {missing_dir(args.data)}")
-    cfg = ReconstructConfig(model=args.model, **pipeline_settings(args),
+    cfg = ReconstructConfig(model=args.model, threads=args.threads, **pipeline_settings(args),
                             **({} if args.chunk is None else {"chunk": args.chunk}))
     try:
         model = load_model(cfg.model, cfg)
