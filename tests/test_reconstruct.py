@@ -377,3 +377,28 @@ def test_the_up_axis_is_searched_only_where_the_frame_does_not_say(session, mode
                 assert np.allclose(r.hand(i, refined).vertices, t.hand(i, refined).vertices,
                                    atol=1e-5)
             assert np.allclose(r.object_mesh(i)[0], t.object_mesh(i)[0], atol=1e-5)
+
+
+def test_a_result_made_before_turns_existed_is_the_default_run(session, model, tmp_path):
+    """Results written before ``ReconstructConfig.turns`` have no such key in their stored
+    config: they are one reading's (the default), so a default re-run is up to date and a run
+    with turns is another run, not a resume."""
+    import json
+
+    import h5py
+    cfg = R.fast_config(frames=(0, 1))
+    assert reconstruct_session(session, tmp_path, cfg, model=model).status == "done"
+    rp = result_path(session, tmp_path)
+    with h5py.File(rp, "r+") as f:
+        stored = json.loads(f.attrs["config"])
+        assert stored.pop("turns") == 1
+        f.attrs["config"] = json.dumps(stored, sort_keys=True)
+    with open_reconstruction(rp) as r:
+        assert "turns" not in r.config
+    mtime = rp.stat().st_mtime_ns
+    again = reconstruct_session(session, tmp_path, cfg, model=model)
+    assert again.status == "up-to-date", again.reason
+    turned = reconstruct_session(session, tmp_path, R.fast_config(frames=(0, 1), turns=2),
+                                 model=model)
+    assert turned.status == "skipped" and "other settings" in turned.reason
+    assert rp.stat().st_mtime_ns == mtime
