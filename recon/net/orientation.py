@@ -79,6 +79,15 @@ MAX_TURNS = 8
 """The most test-time turns a ``Tracker`` averages over (``turns``)."""
 
 
+def check_turns(turns) -> int:
+    """A test-time turn count (``Tracker(turns=...)``, ``ReconstructConfig.turns``) as an int,
+    or ValueError naming it: a whole number from 1 to ``MAX_TURNS`` (not a bool or float)."""
+    if isinstance(turns, bool) or not isinstance(turns, (int, np.integer)) \
+            or not 1 <= turns <= MAX_TURNS:
+        raise ValueError(f"turns must be an integer from 1 to {MAX_TURNS}, got {turns!r}")
+    return int(turns)
+
+
 def turned(R: np.ndarray, k: int, turns: int) -> np.ndarray:
     """The rotation of the ``k``-th of ``turns`` test-time turns: ``R`` (input frame -> the
     net's, ``UP_CANDIDATES``) followed by k/turns of a full turn about the net's up (+z).

@@ -107,12 +107,10 @@ class Tracker:
         turned by k/turns of a full turn for each k, each turn tracked with its own previous
         features, and the hand's votes and the object's SDF are the turns' average (about
         ``turns`` times the net's cost; docs/network.md, "Test-time turns")."""
-        from .orientation import MAX_TURNS, ORIENTATIONS
+        from .orientation import ORIENTATIONS, check_turns
         if orientation not in ORIENTATIONS:
             raise ValueError(f"orientation must be one of {ORIENTATIONS}, got {orientation!r}")
-        if isinstance(turns, bool) or not isinstance(turns, (int, np.integer)) \
-                or not 1 <= turns <= MAX_TURNS:
-            raise ValueError(f"turns must be an integer from 1 to {MAX_TURNS}, got {turns!r}")
+        turns = check_turns(turns)
         from recon.hand import load as load_hand
         self.net = net.eval()
         self.cfg = net.cfg
@@ -123,7 +121,7 @@ class Tracker:
         self.warm_start = warm_start
         self.ablate = tuple(ablate)
         self.orientation = orientation
-        self.turns = int(turns)
+        self.turns = turns
         self._prev = None           # the previous frame's features, one per turn
         self._pose = None
         self._frame = None          # (up axis name, R, pivot) of this sequence, once chosen
@@ -169,25 +167,23 @@ class Tracker:
         xs = sample_points(points, self.cfg.n_points, self.cfg.sample_pool)
         sample_s = time.perf_counter() - t0
         f = None if forces is None else torch.as_tensor(np.asarray(forces, np.float32))[None]
-        first = self._frame is None
         orient_ms = None
-        if first:
+        if self._frame is None:
             pivot = xs.astype(np.float64).mean(0)
             if self.orientation == "search":
                 pred, p = self._search(xs, f, pivot, sample_s)
                 orient_ms = 1e3 * (time.perf_counter() - t0) - pred.timings["total"]
             else:
-                p = self._infer(xs, sample_s, f, ("+z", O.UP_CANDIDATES["+z"], pivot), first=True,
+                p = self._infer(xs, sample_s, f, ("+z", O.UP_CANDIDATES["+z"], pivot),
                                 with_object=self.turns == 1)
                 pred = None
             self._frame = p.frame
-            passes = [p] + [self._infer(*self._resample(points, k), f, self._turn(k), first=True,
+            passes = [p] + [self._infer(*self._resample(points, k), f, self._turn(k),
                                         with_object=False)
                             for k in range(1, self.turns)]
         else:
             passes = [self._infer(*((xs, sample_s) if k == 0 else self._resample(points, k)), f,
-                                  self._turn(k), first=False,
-                                  prev=None if self._prev is None else self._prev[k],
+                                  self._turn(k), prev=None if self._prev is None else self._prev[k],
                                   with_object=self.turns == 1)
                       for k in range(self.turns)]
             pred = None
@@ -227,7 +223,7 @@ class Tracker:
         ref = O.score_subset(xs)
         best = None
         for name, R in O.UP_CANDIDATES.items():
-            p = self._infer(xs, sample_s, f, (name, R, pivot), first=True, surfaces=True)
+            p = self._infer(xs, sample_s, f, (name, R, pivot), surfaces=True)
             pred, err = self._decode(p, f, O.SEARCH_IK_ITERATIONS, surfaces=True)
             sc = O.fit_score(ref, pred.vertices, pred.mesh_vertices, err)
             if best is None or sc < best[0]:
@@ -237,14 +233,14 @@ class Tracker:
             pred = self._decode(p, f, self.ik_iterations, surfaces=True)[0]
         return pred, p
 
-    def _infer(self, xs, sample_s: float, f, frame, first: bool, surfaces: bool = False,
-               prev=None, with_object: bool = True) -> _Pass:
+    def _infer(self, xs, sample_s: float, f, frame, surfaces: bool = False, prev=None,
+               with_object: bool = True) -> _Pass:
         """The net on the sampled cloud ``xs`` (input frame) read in ``frame`` = (up axis, R,
         pivot), up to the votes: the object in the input frame, the votes in the input frame,
         this frame's features. ``sample_s``: the seconds ``sample_points`` took (counted in
         the timings); ``surfaces``: the mesh even without ``with_mesh`` (the up-axis search
-        scores it); ``prev``: the previous frame's features read in the same frame (None or
-        ``first``: the frame is matched against itself); ``with_object``: decode the object's
+        scores it); ``prev``: the previous frame's features read in the same frame (None: a
+        sequence's first frame, matched against itself); ``with_object``: decode the object's
         SDF (test-time turns decode it once, from every turn, in ``_combine``)."""
         from . import orientation as O
         name, R, pivot = frame
@@ -265,7 +261,7 @@ class Tracker:
         last = time.perf_counter()
         cur = self.net.encode(torch.from_numpy(xn)[None], idx)
         lap("backbone")
-        prev = cur if first or prev is None else prev
+        prev = cur if prev is None else prev
         out = self.net(prev, cur, f, ablate=self.ablate) if self.ablate else self.net(prev, cur, f)
         lap("net")
         if with_object:

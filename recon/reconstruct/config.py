@@ -104,10 +104,8 @@ class ReconstructConfig:
             raise ValueError("mesh_resolution must be >= 8")
         if self.ik_iterations is not None and int(self.ik_iterations) < 0:
             raise ValueError("ik_iterations must be >= 0")
-        from recon.net.orientation import MAX_TURNS, ORIENTATION_MODES
-        if isinstance(self.turns, bool) or not isinstance(self.turns, int) \
-                or not 1 <= self.turns <= MAX_TURNS:
-            raise ValueError(f"turns must be an integer from 1 to {MAX_TURNS}, got {self.turns!r}")
+        from recon.net.orientation import ORIENTATION_MODES, check_turns
+        self.turns = check_turns(self.turns)
         if self.orientation not in ORIENTATION_MODES:
             raise ValueError(f"orientation must be one of {', '.join(ORIENTATION_MODES)}, "
                              f"got {self.orientation!r}")
