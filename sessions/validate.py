@@ -178,9 +178,9 @@ def is_live(path: Path, newest_ns: int = 0) -> bool:
     return bool(newest_ns) and 0 <= time.monotonic_ns() - newest_ns < LIVE_WINDOW_S * 1e9
 
 
-def _check_stream(rep: Report, name: str, st, quick: bool, n: int | None = None) -> None:
-    """Checks on the first ``n`` frames (default: all the reader counts)."""
-    n = len(st) if n is None else min(int(n), len(st))
+def _check_stream(rep: Report, name: str, st, quick: bool, n: int) -> None:
+    """Checks on the first ``n`` frames (at most all the reader counts)."""
+    n = min(int(n), len(st))
     t = st.t_host_ns[:n]
     if n >= 2:
         back = int(np.sum(np.diff(t) < 0))
@@ -595,9 +595,6 @@ def complete_counts(f) -> dict:
                 n = min(n, _first_decrease(f[end_name][:n]))
         counts["camera"] = back(n, lambda i: _camera_row_ok(f, i))
     return counts
-
-
-salvage_counts = complete_counts   # its former name
 
 
 def _validate_failed_write(p: Path, rep: Report, sb: dict) -> Report:

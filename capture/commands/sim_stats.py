@@ -36,8 +36,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import math
-
     from capture import jsonout
     from capture.cli import CommandError
     from recon.sim.stats import StatsConfig, format_table, sim_stats
@@ -64,12 +62,7 @@ def run(args: argparse.Namespace) -> int:
         for b in bars.values():
             b.close()
     if args.json:
-        clean = lambda x: None if isinstance(x, float) and not math.isfinite(x) else x  # noqa: E731
-        doc = {"real": {k: clean(v) for k, v in res["real"].items()},
-               "sim": {k: clean(v) for k, v in res["sim"].items()},
-               "rows": [{k: clean(v) for k, v in r.items()} for r in res["rows"]],
-               "targets_met": res["targets_met"], "config": res["config"]}
-        print(jsonout.dumps(doc, indent=1))
+        print(jsonout.dumps(res, indent=1))        # NaN -> null, as every --json
     else:
         print(format_table(res["rows"]))
         n_ok = sum(1 for r in res["rows"] if r["target"] and r["ok"])

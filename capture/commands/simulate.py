@@ -157,7 +157,6 @@ def run(args: argparse.Namespace) -> int:
     try:
         results = generate(out, cfg, workers=args.workers, progress=progress)
     except KeyboardInterrupt:
-        bar.close()
         raise CommandError(f"interrupted; {out} holds a partial dataset: remove it (or choose "
                            f"another --out) before simulating again", 130) from None
     finally:

@@ -499,7 +499,6 @@ class SessionBrowser(QtWidgets.QWidget):
         # the GUI thread)
         self._task = run_in_background(lambda task: (gen, folder, list_sessions(folder)),
                                        self._listed, self._list_failed, name="list-sessions")
-        self._task.tag = gen
         return self._task
 
     def _listed(self, result) -> None:
@@ -507,8 +506,7 @@ class SessionBrowser(QtWidgets.QWidget):
         self._fill(summaries, folder, gen)
 
     def _list_failed(self, msg: str) -> None:
-        if self._task is None or getattr(self._task, "tag", None) == self._generation:
-            self.error.emit("Sessions", msg)
+        self.error.emit("Sessions", msg)
 
     def _state_text(self, d: dict) -> str:
         """The State column: a ``.partial`` still "recording" that this app is not writing was

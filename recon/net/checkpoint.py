@@ -47,11 +47,11 @@ def read_header(path) -> dict:
         with safe_open(str(p), framework="pt") as f:
             md = f.metadata() or {}
     except Exception as e:       # safetensors' own error types: a foreign or damaged file
+        from drivers.errors import first_line
         from drivers.fileio import file_format
         what = file_format(p)
-        raise ValueError(f"{p} is not a tracking-net checkpoint (" +
-                         (f"it is {what}" if what else str(e).splitlines()[0] if str(e) else
-                          type(e).__name__) + ")") from None
+        raise ValueError(f"{p} is not a tracking-net checkpoint ("
+                         f"{f'it is {what}' if what else first_line(e)})") from None
     if md.get("format") != FORMAT:
         raise ValueError(f"{path}: not a {FORMAT} checkpoint")
     version = int(md.get("version", "0"))

@@ -68,14 +68,10 @@ def load_model(path: str | Path | None = None, config: ReconstructConfig | None 
 
     cfg = config or ReconstructConfig()
     p = Path(path) if path is not None else SHIPPED
-    if not p.is_file():
-        if path is None:
-            raise FileNotFoundError(f"no trained tracking-net checkpoint is shipped yet ({p}); "
-                                    f"give one with --model PATH")
-        if p.is_dir():
-            raise IsADirectoryError(f"{p} is a directory, not a tracking-net checkpoint")
-        raise FileNotFoundError(f"{p}: no such checkpoint")
-    head = read_header(p)           # a foreign or damaged file: one-line ValueError
+    if path is None and not p.is_file():
+        raise FileNotFoundError(f"no trained tracking-net checkpoint is shipped yet ({p}); "
+                                f"give one with --model PATH")
+    head = read_header(p)           # missing, a directory, foreign or damaged: one line
     tracker = load(p, mesh_resolution=cfg.mesh_resolution, ik_iterations=cfg.ik_iterations,
                    turns=cfg.turns)
     hand = HotHandForward(tracker.hand, convention="model")
@@ -442,6 +438,13 @@ def _track(frames: SessionFrames, plan, w: ReconstructionWriter, model: Model,
         progress(done, n)
     i = start
     while i < n and not cancelled:
+        # before the chunk's work, not after it: nothing computed is thrown away
+        room = free_bytes(w.path)
+        if room < DISK_RESERVE_BYTES + 2 * chunk_bytes:
+            # stop while the file can still be closed cleanly: HDF5 running out of space in
+            # a write leaves a damaged file (and can take the process with it)
+            short = room
+            break
         preds, forces, idx, clouds = [], [], [], []
         while i < n and len(preds) < cfg.chunk:
             ci, gi = int(plan.camera_index[i]), int(plan.glove_index[i])
@@ -460,12 +463,6 @@ def _track(frames: SessionFrames, plan, w: ReconstructionWriter, model: Model,
         recs = [r.record(int(plan.camera_index[k]), int(plan.glove_index[k]),
                          float(plan.skew_ms[k]), float(plan.timestamp_s[k]))
                 for r, k in zip(results, idx)]
-        room = free_bytes(w.path)
-        if room < DISK_RESERVE_BYTES + 2 * chunk_bytes:
-            # stop while the file can still be closed cleanly: HDF5 running out of space in
-            # a write leaves a damaged file (and can take the process with it)
-            short = room
-            break
         size0 = file_size(w.path)
         wr_ms += w.append(recs)
         chunk_bytes = max(file_size(w.path) - size0, 1 << 16)
