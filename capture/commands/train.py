@@ -59,26 +59,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def _check_out(out, resume: bool) -> None:
-    """Without --resume, OUT must not hold a run (its checkpoint and log would be overwritten);
-    with it, OUT must hold a checkpoint to continue from."""
-    from pathlib import Path
-
-    from capture.cli import CommandError
-
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise CommandError(f"--out {out} exists and is not a directory")
-    last, log = out / "last.safetensors", out / "log.csv"
-    if resume:
-        if not last.is_file():
-            raise CommandError(f"--resume: nothing to resume in {out} (no last.safetensors); "
-                               f"leave out --resume to start a new run")
-    elif last.exists() or log.exists():
-        raise CommandError(f"{out} already holds a training run: --resume continues it, or "
-                           f"choose another --out")
-
-
 def run(args: argparse.Namespace) -> int:
     from capture.cli import CommandError
     from drivers.errors import HotFormatError
@@ -99,7 +79,6 @@ def run(args: argparse.Namespace) -> int:
                           init=args.init, lr_scale=args.lr_scale)
     except ValueError as e:
         raise CommandError(str(e)) from None
-    _check_out(args.out, args.resume)
     from tqdm import tqdm
     bar = None
 

@@ -139,9 +139,28 @@ def validate(net: TrackingNet, ds: HotPairs) -> dict:
     return {"val_kp_mm": 1e3 * float(torch.cat(kp).mean()), "val_sdf_mm": 1e3 * float(torch.cat(sd).mean())}
 
 
+def check_out(out, resume: bool) -> None:
+    """ValueError unless ``out`` may take this run: without ``resume`` it must not hold a run
+    (its checkpoint and log would be overwritten); with it, it must hold a checkpoint to
+    continue from."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} exists and is not a directory")
+    last, log = out / "last.safetensors", out / "log.csv"
+    if resume:
+        if not last.is_file():
+            raise ValueError(f"--resume: nothing to resume in {out} (no last.safetensors); "
+                             f"leave out --resume to start a new run")
+    elif last.exists() or log.exists():
+        raise ValueError(f"{out} already holds a training run: --resume continues it, or "
+                         f"choose another --out")
+
+
 def train(cfg: TrainConfig, progress=None) -> TrainResult:
     """Train (or continue) a run; ``progress(epoch, batch, n_batches, terms)`` is called after
-    every batch. Returns the history and the last checkpoint's path."""
+    every batch. Returns the history and the last checkpoint's path. ``cfg.out`` is checked
+    first (``check_out``): a run is never overwritten, and a resume needs a checkpoint."""
+    check_out(cfg.out, cfg.resume)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     out = Path(cfg.out)
@@ -153,7 +172,7 @@ def train(cfg: TrainConfig, progress=None) -> TrainResult:
     params = list(net.parameters())
     opt = _adam(net, ncfg, cfg.lr_scale)
     history, start = [], 0
-    resuming = cfg.resume and last.is_file()
+    resuming = cfg.resume                     # check_out: there is a checkpoint
     if resuming or cfg.init is not None:
         src = last if resuming else Path(cfg.init)
         net, meta, extra = load_checkpoint(src)
