@@ -191,7 +191,7 @@ class ReconstructionWriter:
         """A new result file at ``path`` (FileExistsError unless ``overwrite``)."""
         path = Path(path)
         if path.exists() and not overwrite:
-            raise FileExistsError(f"{path} already exists (use --force to replace it)")
+            raise FileExistsError(f"{path} already exists (overwrite=True replaces it)")
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".tmp")
         f = cls._new_file(tmp, config=config, model=model, source=source, frame=frame,

@@ -176,23 +176,22 @@ def test_redo_replaces_the_result_in_the_output_folder(qtbot, window, tmp_path):
     assert len(w.messages) == 1
 
 
-def test_pipeline_reasons_in_the_tabs_words():
-    from capture.gui.recon_view import ui_reason
+def test_every_remedy_in_the_tabs_words_and_in_the_commands_flags():
+    """Each remedy the pipeline can give is said with the tab's buttons in the GUI and with the
+    command's flags in the CLI; a reason without a remedy passes unchanged."""
+    from capture.commands.reconstruct import CLI_REMEDY
+    from capture.gui.recon_view import UI_REMEDY, ui_reason
+    from recon.reconstruct import REMEDIES
 
-    for reason in ("s.recon.h5 exists and belongs to another recording; use --force to replace it",
-                   "s.recon.h5 is a complete result made with other settings; --force to redo it "
-                   "with these, or --out another folder",
-                   "already reconstructed; --force to redo",
-                   "a partial result exists (3 frames); --resume to continue or --force to start "
-                   "again",
-                   "cannot resume: other settings; --force to start again",
-                   "disk nearly full (3 MB free in /x): 2 of 9 frames kept; free some space, "
-                   "then --resume",
-                   "cancelled after 2 of 9 frames (--resume continues)",
-                   "/x/s.recon.h5 already exists (use --force to replace it)"):
-        text = ui_reason(reason)
+    keys = set(REMEDIES) - {""}
+    assert set(UI_REMEDY) == keys and set(CLI_REMEDY) == keys
+    for remedy in keys:
+        text = ui_reason({"reason": "a partial result exists (3 frames)", "remedy": remedy})
+        assert text.startswith("a partial result exists (3 frames); "), text
         _no_flags(text)
         assert "Redo" in text or "Resume" in text, text
+        assert "--force" in CLI_REMEDY[remedy] or "--resume" in CLI_REMEDY[remedy]
+    assert ui_reason({"reason": "not a ViTaM session", "remedy": ""}) == "not a ViTaM session"
 
 
 # ---- 3: Cancel of the tare ---------------------------------------------------------------------

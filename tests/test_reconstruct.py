@@ -91,12 +91,13 @@ def test_rerun_is_a_noop_force_redoes_and_identity_is_checked(session, model, tm
     assert first.status == "done"
     mtime = result_path(session, tmp_path).stat().st_mtime_ns
     again = reconstruct_session(session, tmp_path, cfg, model=model)
-    assert again.status == "up-to-date" and again.ok and "--force" in again.reason
+    assert again.status == "up-to-date" and again.ok and again.remedy == "redo"
     assert result_path(session, tmp_path).stat().st_mtime_ns == mtime
     # a complete result made with other settings is not passed off as this run's
     other_cfg = reconstruct_session(session, tmp_path, R.fast_config(frames=(0, 1), refine="fixed"),
                                     model=model)
     assert other_cfg.status == "skipped" and not other_cfg.ok and "other settings" in other_cfg.reason
+    assert other_cfg.remedy == "redo_or_elsewhere"
     assert result_path(session, tmp_path).stat().st_mtime_ns == mtime
     redo = reconstruct_session(session, tmp_path, cfg, model=model, force=True)
     assert redo.status == "done" and redo.frames == 1
@@ -104,7 +105,7 @@ def test_rerun_is_a_noop_force_redoes_and_identity_is_checked(session, model, tm
     other = R.points_session(tmp_path / "other.h5")
     shutil.copy(result_path(session, tmp_path), result_path(other, tmp_path))
     s = reconstruct_session(other, tmp_path, R.fast_config(), model=model)
-    assert s.status == "skipped" and "another recording" in s.reason
+    assert s.status == "skipped" and "another recording" in s.reason and s.remedy == "replace"
     with pytest.raises(Exception, match="another recording"):
         with open_reconstruction(result_path(other, tmp_path)) as r:
             r.check_source(other)
@@ -112,14 +113,15 @@ def test_rerun_is_a_noop_force_redoes_and_identity_is_checked(session, model, tm
 
 def test_cancel_then_resume_equals_an_uninterrupted_run(session, model, tactile, tmp_path):
     s = reconstruct_session(session, tmp_path, R.fast_config(), model=model, cancel=lambda: True)
-    assert s.status == "cancelled" and s.frames == 1 and "--resume" in s.reason
+    assert s.status == "cancelled" and s.frames == 1 and s.remedy == "resume"
     with open_reconstruction(s.out) as r:
         assert r.status == "partial" and r.frames == 1
     no = reconstruct_session(session, tmp_path, R.fast_config(), model=model)
-    assert no.status == "skipped" and "--resume" in no.reason
+    assert no.status == "skipped" and no.remedy == "resume_or_restart"
     other = reconstruct_session(session, tmp_path, R.fast_config(refine="fixed"), model=model,
                                 resume=True)
     assert other.status == "skipped" and "other settings" in other.reason
+    assert other.remedy == "restart"
     s2 = reconstruct_session(session, tmp_path, R.fast_config(), model=model, resume=True)
     assert s2.status == "done" and s2.resumed_from == 1 and s2.frames == R.FRAMES
     with open_reconstruction(s2.out) as r, open_reconstruction(tactile.out) as t:
@@ -148,7 +150,7 @@ def test_a_disk_running_full_stops_cleanly_and_resumes(session, model, tactile, 
     cfg = R.fast_config(chunk=1)
     s = reconstruct_session(session, tmp_path, cfg, model=model)
     assert s.status == "failed" and not s.ok and s.frames == 1, s
-    assert "disk nearly full (10 MB free" in s.reason and "--resume" in s.reason
+    assert "disk nearly full (10 MB free" in s.reason and s.remedy == "resume"
     with open_reconstruction(s.out) as r:
         assert r.status == "partial" and r.frames == 1
     monkeypatch.setattr(W, "free_bytes", real)

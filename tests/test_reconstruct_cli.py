@@ -55,7 +55,7 @@ def test_sigkill_then_resume(tmp_path):
     from recon.reconstruct import ReconstructConfig, reconstruct_session
     cfg = ReconstructConfig(model=str(R.checkpoint()), chunk=1, threads=1)
     no = reconstruct_session(s, out, cfg, model=R.model())
-    assert no.status == "skipped" and "--resume" in no.reason
+    assert no.status == "skipped" and no.remedy == "resume_or_restart"
     summ = reconstruct_session(s, out, cfg, model=R.model(), resume=True)
     assert summ.status == "done" and summ.resumed_from >= kept and summ.frames == n
     with open_reconstruction(res) as r:
@@ -93,6 +93,11 @@ def test_bad_sessions_are_skipped_and_the_others_go_on(tmp_path, tiny_box_sim, c
     doc = capsys.readouterr().out.strip().splitlines()[-1]
     rows = json.loads(doc, parse_constant=lambda c: pytest.fail(f"{c} in --json output"))
     assert rc == 0 and [r["status"] for r in rows] == ["up-to-date"]
+    assert rows[0]["remedy"] == "redo" and rows[0]["reason"].endswith("; --force to redo")
+    # the table says it the same way
+    assert main(["reconstruct", str(ok), "--model", str(R.checkpoint()), "--threads", "1",
+                 "--frames", "0:1"]) == 0
+    assert "    already reconstructed; --force to redo" in capsys.readouterr().out.splitlines()
     # a result file is not a session
     from recon.reconstruct import reconstruct_session
     shutil.copy(result_path(ok), foreign)

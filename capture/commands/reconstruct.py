@@ -16,6 +16,14 @@ an interruption --resume continues from the last complete frame; a finished sess
 alone unless --force. With --ray the sessions run on a Ray cluster (docs/cluster.md).
 Format of the result: docs/reconstruction-format.md."""
 
+CLI_REMEDY = {"replace": "use --force to replace it",
+              "redo": "--force to redo",
+              "redo_or_elsewhere": "--force to redo it with these, or --out another folder",
+              "resume_or_restart": "--resume to continue or --force to start again",
+              "restart": "--force to start again",
+              "resume": "--resume continues"}
+"""The pipeline's remedies (``recon.reconstruct.REMEDIES``) in the command's flags."""
+
 
 def _frames(text: str) -> tuple:
     a, sep, b = text.partition(":")
@@ -180,13 +188,14 @@ def run(args) -> int:
                                     cpus_per_worker=args.cpus_per_worker, on_done=done)
         overall.close()
         rows = rows_sorted
-    if args.json:
-        print(jsonout.dumps([r.to_dict() for r in rows], default=str))
+    if args.json:         # the reason as printed (the remedy in flags); the remedy's key too
+        print(jsonout.dumps([dict(r.to_dict(), reason=r.advice(CLI_REMEDY)) for r in rows],
+                            default=str))
     else:
         print_table(rows)
     for r in rows:        # the failures on stderr too, one line each, for scripts and logs
         if not r.ok:
-            print(f"capture reconstruct: {Path(r.session).name}: {r.status}: {r.reason}",
+            print(f"capture reconstruct: {Path(r.session).name}: {r.status}: {r.advice(CLI_REMEDY)}",
                   file=sys.stderr)
     return 0 if all(r.ok for r in rows) else 1
 
@@ -205,8 +214,8 @@ def print_table(rows) -> None:
     print("  ".join(h.ljust(n) for h, n in zip(head, w)))
     for r, line in zip(rows, body):
         print("  ".join(x.ljust(n) for x, n in zip(line, w)))
-        if r.reason:
-            print(f"    {r.reason}")
+        if r.reason or r.remedy:
+            print(f"    {r.advice(CLI_REMEDY)}")
         for wmsg in r.warnings:
             print(f"    warning: {wmsg}")
     bad = [r for r in rows if not r.ok]

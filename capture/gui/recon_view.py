@@ -18,7 +18,6 @@ The reconstruction itself is ``recon.reconstruct``; this module only wires and d
 from __future__ import annotations
 
 import os
-import re
 import time
 from collections import deque
 from pathlib import Path
@@ -45,24 +44,22 @@ docs/network.md, "Test-time turns": 4 costs about 3.5x the network's time). Near
 reads once: it has to keep up with the recording."""
 _TAB_FOLDER = object()
 """``run_batch``'s default output folder: the one chosen in the tab."""
-UI_WORDS = ((r"--resume to continue or --force to start again",
-             "Resume continues it, Redo starts again"),
-            (r"--force to start again", "Redo starts again"),
-            (r"--force to redo it with these, or --out another folder",
-             "Redo reconstructs it again with these settings, or choose another output folder"),
-            (r"--force to redo", "Redo reconstructs it again"),
-            (r"(use )?--force to replace it", "Redo replaces it"),
-            (r"\(--resume continues\)", "(Resume continues)"),
-            (r"then --resume", "then Resume"),
-            (r"--force\b", "Redo"), (r"--resume\b", "Resume"), (r"--out\b", "the output folder"))
-"""The pipeline's reasons name the command line's flags; the tab names its own buttons."""
+UI_REMEDY = {"replace": "Redo replaces it",
+             "redo": "Redo reconstructs it again",
+             "redo_or_elsewhere": "Redo reconstructs it again with these settings, or choose "
+                                  "another output folder",
+             "resume_or_restart": "Resume continues it, Redo starts again",
+             "restart": "Redo starts again",
+             "resume": "Resume continues"}
+"""The pipeline's remedies (``recon.reconstruct.REMEDIES``) in the tab's words: its buttons,
+not the command line's flags."""
 
 
-def ui_reason(text: str) -> str:
-    """A reason of ``recon.reconstruct`` in the tab's words (Redo, Resume, output folder)."""
-    for pattern, words in UI_WORDS:
-        text = re.sub(pattern, words, text)
-    return text
+def ui_reason(summary: dict) -> str:
+    """A session summary's reason and remedy (``ReconstructSummary`` fields) in the tab's words."""
+    from recon.reconstruct.pipeline import advice
+
+    return advice(summary.get("reason", ""), summary.get("remedy", ""), UI_REMEDY)
 
 
 _WARM = {"task": None}
@@ -728,10 +725,10 @@ class ReconView(QtWidgets.QWidget):
             self.batch_results[p["index"]] = p
             if p.get("status") in ("skipped", "failed"):
                 self.error.emit("Reconstruction", f"{Path(p['session']).name} {p['status']}: "
-                                                  f"{ui_reason(p.get('reason', ''))}")
+                                                  f"{ui_reason(p)}")
             self.refresh_data()
         elif kind == "error":
-            msg = ui_reason(p["message"])
+            msg = p["message"]
             if p["index"] >= 0:
                 self.batch_results[p["index"]] = {"status": "failed", "reason": msg}
                 self.error.emit("Reconstruction", f"{Path(p['session']).name}: {msg}")
@@ -796,8 +793,8 @@ class ReconView(QtWidgets.QWidget):
             if not counts.get("cancelled"):
                 self.progress.setValue(1000)
             # why a result was left as it was (e.g. "already reconstructed; Redo ...")
-            kept = [ui_reason(r["reason"]) for r in results
-                    if r.get("status") == "up-to-date" and r.get("reason")]
+            kept = [ui_reason(r) for r in results
+                    if r.get("status") == "up-to-date" and (r.get("reason") or r.get("remedy"))]
             self.batch_status.setText(text + (f" ({kept[0]})" if kept else ""))
         self._replacing = {}
         self.refresh_data()

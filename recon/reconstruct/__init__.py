@@ -13,8 +13,9 @@ from __future__ import annotations
 from sessions.reconstruction import result_path
 
 from .config import REFINE_MODES, ReconstructConfig
-from .pipeline import (FrameResult, Model, ReconstructSummary, Reconstructor, load_model,
-                       reconstruct_session)
+from .pipeline import (REMEDIES, FrameResult, Model, ReconstructSummary, Reconstructor, advice,
+                       load_model, reconstruct_session)
 
-__all__ = ["REFINE_MODES", "ReconstructConfig", "FrameResult", "Model", "ReconstructSummary",
-           "Reconstructor", "load_model", "reconstruct_session", "result_path"]
+__all__ = ["REFINE_MODES", "REMEDIES", "ReconstructConfig", "FrameResult", "Model",
+           "ReconstructSummary", "Reconstructor", "advice", "load_model", "reconstruct_session",
+           "result_path"]

@@ -18,7 +18,7 @@ import logging
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Literal, get_args
 
 import numpy as np
 
@@ -241,6 +241,24 @@ class Reconstructor:
 
 
 # ---- a whole session -------------------------------------------------------------------------
+Remedy = Literal["", "replace", "redo", "redo_or_elsewhere", "resume_or_restart", "restart",
+                 "resume"]
+"""What a user can do about a session's outcome: nothing (""); replace the existing result
+(``replace``); reconstruct a complete result again (``redo``), or with other settings, or into
+another folder (``redo_or_elsewhere``); continue a partial result or start it again
+(``resume_or_restart``); start again (``restart``: it cannot be continued); continue it
+(``resume``)."""
+REMEDIES: tuple[str, ...] = get_args(Remedy)
+
+
+def advice(reason: str, remedy: str, words: dict[str, str]) -> str:
+    """A summary's reason and remedy as one line in a front end's ``words`` (a phrase for each
+    non-empty ``REMEDIES`` key: the CLI names its flags, the GUI its buttons)."""
+    if not remedy:
+        return reason
+    return f"{reason}; {words[remedy]}" if reason else words[remedy]
+
+
 @dataclass
 class ReconstructSummary:
     """What one session's run did. status: done | skipped | failed | cancelled | up-to-date."""
@@ -250,6 +268,10 @@ class ReconstructSummary:
     frames: int
     status: str
     reason: str = ""
+    """What went wrong or why the result was left as it was, without what to do about it."""
+    remedy: Remedy = ""
+    """What the user can do about it (``REMEDIES``); each front end says it in its own words
+    (``advice``)."""
     net_ms: float = float("nan")
     refine_ms: float = float("nan")
     write_ms: float = float("nan")
@@ -267,6 +289,10 @@ class ReconstructSummary:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    def advice(self, words: dict[str, str]) -> str:
+        """The reason with its remedy in a front end's ``words`` (``advice``)."""
+        return advice(self.reason, self.remedy, words)
 
     @classmethod
     def from_dict(cls, d: dict) -> "ReconstructSummary":
@@ -322,13 +348,13 @@ def _existing(out_path: Path, ident: dict, cfg: ReconstructConfig, resume: bool,
     try:
         r = open_reconstruction(out_path)
     except SessionFormatError as e:
-        summ.status, summ.reason = "failed", f"{first_line(e)}; use --force to replace it"
+        summ.status, summ.reason, summ.remedy = "failed", first_line(e), "replace"
         return "stop"
     with r:
         why = identity_mismatch(r.source, ident)
         if why:
             summ.status = "skipped"
-            summ.reason = f"{out_path.name} exists and {why}; use --force to replace it"
+            summ.reason, summ.remedy = f"{out_path.name} exists and {why}", "replace"
             return "stop"
         stale = identity_mismatch(r.source, ident, strict=True)
         frames, status = r.frames, r.status
@@ -338,21 +364,23 @@ def _existing(out_path: Path, ident: dict, cfg: ReconstructConfig, resume: bool,
             same = False
     if status == "complete" and not same:     # not what was asked for: say so, do not pass it off
         summ.status, summ.frames, summ.total = "skipped", frames, frames
-        summ.reason = (f"{out_path.name} is a complete result made with other settings; --force "
-                       f"to redo it with these, or --out another folder")
+        summ.reason = f"{out_path.name} is a complete result made with other settings"
+        summ.remedy = "redo_or_elsewhere"
         return "stop"
     if status == "complete":
         summ.status, summ.frames, summ.total = "up-to-date", frames, frames
-        summ.reason = "already reconstructed" + (f" ({stale})" if stale else "") + "; --force to redo"
+        summ.reason = "already reconstructed" + (f" ({stale})" if stale else "")
+        summ.remedy = "redo"
         return "stop"
     if not resume:
         summ.status = "skipped"
-        summ.reason = (f"a partial result exists ({frames} frames); --resume to continue or "
-                       f"--force to start again")
+        summ.reason = f"a partial result exists ({frames} frames)"
+        summ.remedy = "resume_or_restart"
         return "stop"
     if stale or not same:
         summ.status = "skipped"
-        summ.reason = f"cannot resume: {stale or 'the partial result was made with other settings'}; --force to start again"
+        summ.reason = f"cannot resume: {stale or 'the partial result was made with other settings'}"
+        summ.remedy = "restart"
         return "stop"
     return "resume"
 
@@ -486,9 +514,10 @@ def _track(frames: SessionFrames, plan, w: ReconstructionWriter, model: Model,
     if short is not None:
         summ.status = "failed"
         summ.reason = (f"disk nearly full ({short / 1e6:.0f} MB free in {w.path.parent}): "
-                       f"{w.frames} of {n} frames kept; free some space, then --resume")
+                       f"{w.frames} of {n} frames kept; free some space")
+        summ.remedy = "resume"
     elif not complete:
-        summ.reason = f"cancelled after {w.frames} of {n} frames (--resume continues)"
+        summ.reason, summ.remedy = f"cancelled after {w.frames} of {n} frames", "resume"
     return summ
 
 
