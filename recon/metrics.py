@@ -14,6 +14,10 @@ object frame, as long as prediction and ground truth share it); all outputs are 
   union bounding box.
 - CD: Chamfer distance between object surfaces (>= 10k area-uniform samples each): the sum of
   the two mean nearest-neighbour distances.
+- Object at contact (a diagnostic, not one of the paper's metrics): per frame, the median signed
+  distance of the predicted object surface at the ground-truth hand's contact vertices (mm;
+  negative: where the hand truly touches, the predicted object reaches past it). The
+  refinement can only bring the hand onto the true surface where this is near 0.
 
 Inside tests and distances to a triangle mesh use Open3D's RaycastingScene (exact closest-point
 distance; the sign by ray parity, so meshes must be closed, as the HOT object meshes are).
@@ -195,6 +199,20 @@ def object_iou_pct(pred: MeshQuery, gt: MeshQuery, n_samples: int = 100_000, pad
     a, b = pred.inside(x), gt.inside(x)
     union = np.count_nonzero(a | b)
     return 100.0 * np.count_nonzero(a & b) / union if union else float("nan")
+
+
+def object_sdf_at_contact_mm(pred: MeshQuery, gt: MeshQuery, gt_hand_vertices: np.ndarray,
+                             thresh_m: float = CONTACT_THRESH_M) -> float:
+    """The predicted object's signed distance (mm, median) at the ground-truth hand's contact
+    vertices (those of ``gt_hand_vertices`` (V, 3) m in contact with ``gt`` by
+    ``contact_mask``); NaN when the true hand touches nothing. Negative: the predicted object
+    swallows the true contact (the refinement's barrier pushes a hand there off the true
+    surface); positive: it falls short of it (E pulls the hand into the true object)."""
+    hv = np.asarray(gt_hand_vertices, dtype=np.float64).reshape(-1, 3)
+    touch = hv[contact_mask(gt.signed_distance(hv))]
+    if not len(touch):
+        return float("nan")
+    return float(np.median(pred.signed_distance(touch)) * 1000.0)
 
 
 def chamfer_mm(pred: MeshQuery, gt: MeshQuery, n_samples: int = 10_000, seed: int = 0) -> float:

@@ -108,6 +108,23 @@ def test_object_iou_box_shift_and_sphere_in_cube():
         M.object_iou_pct(a, b, n_samples=1000)
 
 
+def test_object_at_contact_sign_and_size():
+    """A patch of hand vertices resting on a 3 cm ball: a prediction 5 mm too large reaches past
+    the contact (-5 mm), one 4 mm too small falls short (+4 mm), the true ball gives ~0; no
+    vertex in contact gives NaN."""
+    gt = M.MeshQuery(*_sphere(0.03, res=80))
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(200, 3)) * [0.2, 0.2, 1.0] + [0, 0, 5.0]
+    touch = 0.0301 * d / np.linalg.norm(d, axis=1, keepdims=True)      # 0.1 mm off the surface
+    hand = np.vstack([touch, touch * 3.0])                               # and some far away
+    assert M.object_sdf_at_contact_mm(M.MeshQuery(*_sphere(0.035, res=80)), gt, hand) \
+        == pytest.approx(-4.9, abs=0.2)
+    assert M.object_sdf_at_contact_mm(M.MeshQuery(*_sphere(0.026, res=80)), gt, hand) \
+        == pytest.approx(4.1, abs=0.2)
+    assert abs(M.object_sdf_at_contact_mm(gt, gt, hand)) < 0.3
+    assert math.isnan(M.object_sdf_at_contact_mm(gt, gt, touch * 3.0))
+
+
 def test_chamfer_concentric_spheres():
     a = M.MeshQuery(*_sphere(0.05, res=80))
     b = M.MeshQuery(*_sphere(0.06, res=80))

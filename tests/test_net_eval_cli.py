@@ -11,7 +11,7 @@ from recon.net.checkpoint import read_error_model, save_checkpoint
 from recon.net.config import NetConfig
 from recon.net.model import TrackingNet
 
-KEYS = {"iou_pct", "cd_mm", "mpjpe_mm", "pd_mm", "ciou_pct", "ms_per_frame", "frames",
+KEYS = {"iou_pct", "cd_mm", "mpjpe_mm", "pd_mm", "ciou_pct", "contact_sdf_mm", "ms_per_frame", "frames",
         "per_category"}
 
 

@@ -34,7 +34,7 @@ def test_evaluate_reports_every_metric(sim):
     for k in ("iou_pct", "mpjpe_mm", "pd_mm", "ms_per_frame"):
         assert math.isfinite(r[k]), k
     assert 0 <= r["iou_pct"] <= 100 and r["mpjpe_mm"] > 0
-    assert r["empty_meshes"] <= 2 and "cd_mm" in r and "ciou_pct" in r
+    assert r["empty_meshes"] <= 2 and "cd_mm" in r and "ciou_pct" in r and "contact_sdf_mm" in r
 
 
 def test_each_sequence_is_reported_and_a_repeated_name_kept_apart(sim):

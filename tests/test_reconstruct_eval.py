@@ -27,6 +27,9 @@ def test_eval_reconstruct_json(tiny_box_sim, capsys):
         assert r["frames"] == 2 * R.FRAMES and r["mpjpe_mm"] > 0 and r["pd_mm"] >= 0
         assert 0 <= r["iou_pct"] <= 100
     assert res["net"]["iou_pct"] == res["tactile"]["iou_pct"]      # one object for every stage
+    assert res["net"]["contact_sdf_mm"] == res["fixed"]["contact_sdf_mm"]
+    if res["net"]["ciou_pct"] is None:     # the first frames' true hand touches nothing yet
+        assert res["net"]["contact_sdf_mm"] is None
     assert set(res["per_category"]) == {"box"}
     # each sequence on its own; the category pools their frames
     assert set(res["per_sequence"]) == set(res["sequences"]) and len(res["sequences"]) == 2

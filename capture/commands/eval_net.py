@@ -170,7 +170,8 @@ def run(args) -> int:
     if args.ablation:
         out["ablation"] = {"kind": "inference-time (one trained net, parts switched off)",
                            "variants": {k: {m: v[m] for m in ("iou_pct", "cd_mm", "mpjpe_mm",
-                                                              "pd_mm", "ciou_pct", "frames")}
+                                                              "pd_mm", "ciou_pct",
+                                                              "contact_sdf_mm", "frames")}
                                         for k, v in results.items()},
                            "not_measured": {"w/o contact constraint": "needs retraining with "
                                                                       "lambda_C = 0"},
@@ -187,10 +188,14 @@ def run(args) -> int:
         rows += list(out["per_sequence"].items())
     rows.append(("all", out))
     w = max(12, *(len(c) for c, _ in rows))
-    print(f"{'category':{w}s} {'IoU %':>7s} {'CD mm':>7s} {'MPJPE':>7s} {'PD mm':>7s} {'CIoU %':>7s} frames")
+    print(f"{'category':{w}s} {'IoU %':>7s} {'CD mm':>7s} {'MPJPE':>7s} {'PD mm':>7s} {'CIoU %':>7s} "
+          f"{'obj@c mm':>8s} frames")
     for c, r in rows:
         print(f"{c:{w}s} {_fmt(r['iou_pct']):>7s} {_fmt(r['cd_mm']):>7s} {_fmt(r['mpjpe_mm']):>7s} "
-              f"{_fmt(r['pd_mm']):>7s} {_fmt(r['ciou_pct']):>7s} {r['frames']}")
+              f"{_fmt(r['pd_mm']):>7s} {_fmt(r['ciou_pct']):>7s} {_fmt(r['contact_sdf_mm']):>8s} "
+              f"{r['frames']}")
+    print("obj@c: the predicted object's signed distance where the true hand touches it (median, "
+          "mm; < 0: it reaches past the true contact)")
     ups = out["up_axes"]
     if args.orientation != "fixed":
         line = (f"up axis: {sum(u != '+z' for _, u in ups)} of {len(ups)} sequences read with "

@@ -71,7 +71,8 @@ def run(args) -> int:
         print(jsonout.dumps(res))
         return 0
     print(f"{res['frames']} frames, {len(res['sequences'])} sequences")
-    head = f"{'stage':8} {'IoU %':>7} {'CD mm':>7} {'MPJPE mm':>9} {'PD mm':>7} {'CIoU %':>7}"
+    head = (f"{'stage':8} {'IoU %':>7} {'CD mm':>7} {'obj@c mm':>8} {'MPJPE mm':>9} {'PD mm':>7} "
+            f"{'CIoU %':>7}")
     blocks = [("all", {s: res[s] for s in STAGES})] + list(res["per_category"].items())
     if args.per_sequence:
         blocks += list(res["per_sequence"].items())
@@ -79,13 +80,16 @@ def run(args) -> int:
         print(f"\n[{title}]\n{head}")
         for s in STAGES:
             r = block[s]
-            print(f"{s:8} {r['iou_pct']:7.1f} {r['cd_mm']:7.1f} {r['mpjpe_mm']:9.1f} "
-                  f"{r['pd_mm']:7.2f} {r['ciou_pct']:7.1f}")
+            print(f"{s:8} {r['iou_pct']:7.1f} {r['cd_mm']:7.1f} {r['contact_sdf_mm']:8.1f} "
+                  f"{r['mpjpe_mm']:9.1f} {r['pd_mm']:7.2f} {r['ciou_pct']:7.1f}")
     base = res["net"]
     for s in ("tactile", "fixed"):
         d = {k: 100 * (base[k] - res[s][k]) / base[k] if base[k] else float("nan")
              for k in ("mpjpe_mm", "pd_mm")}
         ci = res[s]["ciou_pct"] - base["ciou_pct"]
         print(f"{s}: MPJPE {d['mpjpe_mm']:+.1f} %, PD {d['pd_mm']:+.1f} % lower; CIoU {ci:+.1f} points")
+    print("obj@c: the network's object's signed distance where the true hand touches it "
+          "(median, mm; < 0: it reaches past the true contact, so the refinement pushes the hand "
+          "off the true surface)")
     print("ms per frame: " + ", ".join(f"{k} {v:.1f}" for k, v in res["ms_per_frame"].items()))
     return 0

@@ -68,7 +68,7 @@ def evaluate(data, tracker, split: str | None = "test", max_sequences: int | Non
         up_known = rng is None and O.hot_up_known(first)
         tracker.orientation = O.resolve(orientation, up_known)
         tracker.reset()
-        pj, pv, ious, cds = [], [], [], []
+        pj, pv, ious, cds, at_contact = [], [], [], [], []
         meshes = []
         for t in range(seq.frames):
             pc = first if t == 0 else view[t].pointcloud()
@@ -90,13 +90,14 @@ def evaluate(data, tracker, split: str | None = "test", max_sequences: int | Non
                 pm = M.MeshQuery(pr.mesh_vertices, pr.mesh_faces)
                 ious.append(M.object_iou_pct(pm, gtm, n_samples=iou_samples))
                 cds.append(M.chamfer_mm(pm, gtm))
+                at_contact.append(M.object_sdf_at_contact_mm(pm, gtm, gv[t]))
             if progress:
                 progress(seq.name, t, seq.frames)
         hm = M.hand_metrics(np.stack(pj), gj, np.stack(pv), gv, meshes)
         rows[sequence_key(rows, seq.name, p)] = {
             "iou": ious, "cd": cds, "mpjpe": list(hm.per_frame_mpjpe_mm),
-            "pd": list(hm.per_frame_pd_mm),
-            "ciou": [x for x in hm.per_frame_ciou_pct if np.isfinite(x)]}
+            "pd": list(hm.per_frame_pd_mm), "contact_sdf": finite(at_contact),
+            "ciou": finite(hm.per_frame_ciou_pct)}
 
     out = summary(pool(list(rows.values())))
     out.update(ms_per_frame=total_ms / max(frames, 1), frames=frames, empty_meshes=empty,
@@ -106,9 +107,16 @@ def evaluate(data, tracker, split: str | None = "test", max_sequences: int | Non
     return out
 
 
-METRICS = ("iou", "cd", "mpjpe", "pd", "ciou")
+METRICS = ("iou", "cd", "mpjpe", "pd", "ciou", "contact_sdf")
 """Per-frame lists a result row holds: IoU % (one per frame: 0 for an empty mesh), CD mm (frames
-with a mesh), MPJPE mm, PD mm, CIoU % (frames where it is defined)."""
+with a mesh), MPJPE mm, PD mm, CIoU % (frames where it is defined), the object's signed distance
+at the true contact, mm (``recon.metrics.object_sdf_at_contact_mm``; frames with a mesh and a
+true contact)."""
+
+
+def finite(values) -> list:
+    """The finite ones of per-frame values (a metric undefined on some frames)."""
+    return [float(x) for x in values if np.isfinite(x)]
 
 
 def empty_row() -> dict:
@@ -121,10 +129,12 @@ def pool(rows: list[dict]) -> dict:
 
 
 def summary(row: dict) -> dict:
-    """A row's means: iou_pct, cd_mm, mpjpe_mm, pd_mm, ciou_pct (NaN where empty) and frames."""
+    """A row's means: iou_pct, cd_mm, mpjpe_mm, pd_mm, ciou_pct, contact_sdf_mm (NaN where
+    empty) and frames."""
     m = lambda v: float(np.mean(v)) if len(v) else float("nan")   # noqa: E731
     return {"iou_pct": m(row["iou"]), "cd_mm": m(row["cd"]), "mpjpe_mm": m(row["mpjpe"]),
-            "pd_mm": m(row["pd"]), "ciou_pct": m(row["ciou"]), "frames": len(row["iou"])}
+            "pd_mm": m(row["pd"]), "ciou_pct": m(row["ciou"]),
+            "contact_sdf_mm": m(row["contact_sdf"]), "frames": len(row["iou"])}
 
 
 def sequence_key(rows: dict, name: str, path) -> str:

@@ -28,14 +28,14 @@ def evaluate(data, config: ReconstructConfig | None = None, split: str | None = 
     """``{"net": {...}, "tactile": {...}, "fixed": {...}, "ms_per_frame": {...}, "frames": N,
     "sequences": [...], "per_category": {cat: {stage: {...}}}, "per_sequence": {name: {stage:
     {...}}}}``; each stage dict holds
-    iou_pct, cd_mm (the network's object: the same for every stage), mpjpe_mm, pd_mm,
-    ciou_pct, frames. ``progress(sequence name, stage)`` before each run."""
+    iou_pct, cd_mm, contact_sdf_mm (the network's object: the same for every stage), mpjpe_mm,
+    pd_mm, ciou_pct, frames. ``progress(sequence name, stage)`` before each run."""
     from drivers.errors import HotFormatError
     from recon import metrics as M
     from recon.eval_refine import detect_convention, load_gt_sequence
     from recon.force_hand import HotHandForward
     from recon.net.data import split_sequences
-    from recon.net.evaluate import by_category, empty_row, pool, sequence_key, summary
+    from recon.net.evaluate import by_category, empty_row, finite, pool, sequence_key, summary
     from sessions.hot_io import import_hot
     from sessions.reconstruction import open_reconstruction
 
@@ -79,22 +79,24 @@ def evaluate(data, config: ReconstructConfig | None = None, split: str | None = 
                         row = seq_row[stage]
                         row["mpjpe"] += list(hm.per_frame_mpjpe_mm)
                         row["pd"] += list(hm.per_frame_pd_mm)
-                        row["ciou"] += [x for x in hm.per_frame_ciou_pct if np.isfinite(x)]
+                        row["ciou"] += finite(hm.per_frame_ciou_pct)
                     if mode == "tactile":
                         ms["net"] += list(d["net_ms"])
                         ms["write"] += list(d["write_ms"])
-                        ious, cds = [], []
+                        ious, cds, at_contact = [], [], []
                         for i, j in enumerate(idx):
                             v, f = r.object_mesh(i)
                             if len(f):
                                 pm = M.MeshQuery(v, f)
                                 ious.append(M.object_iou_pct(pm, meshes[j], n_samples=iou_samples))
                                 cds.append(M.chamfer_mm(pm, meshes[j]))
+                                at_contact.append(M.object_sdf_at_contact_mm(pm, meshes[j], gv[j]))
                             else:
                                 ious.append(0.0)
                         for s in STAGES:      # one object (and one IoU per frame) for every stage
                             seq_row[s]["iou"] += ious
                             seq_row[s]["cd"] += cds
+                            seq_row[s]["contact_sdf"] += finite(at_contact)
                     ms[f"refine_{mode}"] += list(d["refine_ms"])
     out = {s: summary(pool([c[s] for c in rows.values()])) for s in STAGES}
     m = lambda v: float(np.mean(v)) if len(v) else float("nan")   # noqa: E731
