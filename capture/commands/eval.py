@@ -104,8 +104,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     f.add_argument("--seed", type=integer(min=0), default=1702, help="start seed (default 1702)")
     f.add_argument("--noise-mm", type=number(min=0, max=1000, unit="mm"), default=13.6,
                    help="mean MPJPE of the start (default 13.6)")
-    f.add_argument("--max-sequences", type=integer(min=1), default=None, metavar="N")
-    f.add_argument("--max-frames", type=integer(min=1), default=None, metavar="N")
+    f.add_argument("--max-sequences", type=integer(min=1), default=None, metavar="N",
+                   help="use only the first N sequences")
+    f.add_argument("--max-frames", type=integer(min=1), default=None, metavar="N",
+                   help="use only the first N frames of each sequence")
     # Evaluations of the other stages live in their own modules (each owns its options).
     from capture.commands import eval_net, eval_reconstruct
     eval_net.add_parser(sub)

@@ -28,10 +28,10 @@ lambda_C = 0 and is listed as not measured). --error-model computes the net's po
 on the split and writes it into the checkpoint (--model) as its L_o prior.
 
 examples:
-  capture eval net --data /work/netdata/test --split all --json
+  capture eval net --data TEST_DIR --split all --json
   capture eval net --data ../shared/hot_sample --split all
-  capture eval net --data /work/netdata/val --split all --ablation --max-frames 10
-  capture eval net --data /work/netdata/val --split all --model runs/cpu/last.safetensors --error-model
+  capture eval net --data VAL_DIR --split all --ablation --max-frames 10
+  capture eval net --data VAL_DIR --split all --model runs/cpu/last.safetensors --error-model
 """
 
 ABLATION_VARIANTS = (
@@ -69,7 +69,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--ablation", action="store_true", help="also the inference-time ablations")
     p.add_argument("--error-model", action="store_true",
                    help="compute the pose error model on the split and store it in --model")
-    p.add_argument("--max-sequences", type=integer(min=1), default=None)
+    p.add_argument("--max-sequences", type=integer(min=1), default=None, metavar="N",
+                   help="only the first N sequences")
     p.add_argument("--max-frames", type=integer(min=1), default=None,
                    help="frames per sequence (default all)")
     p.add_argument("--orientation", choices=ORIENTATION_MODES, default="auto",

@@ -20,13 +20,15 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--data", required=True, metavar="DIR", help="HOT-layout data with ground truth")
     p.add_argument("--split", default="test", help="split list to evaluate (default test; 'all': every sequence)")
     p.add_argument("--model", metavar="PATH", help="tracking-net checkpoint (default: the shipped one)")
-    p.add_argument("--max-sequences", type=integer(min=1), metavar="N")
+    p.add_argument("--max-sequences", type=integer(min=1), metavar="N",
+                   help="only the first N sequences")
     p.add_argument("--max-frames", type=integer(min=1), metavar="N", help="frames per sequence")
     p.add_argument("--chunk", type=integer(min=1),
                    help="frames refined per batch (default: ReconstructConfig's)")
     add_pipeline_arguments(p)
     p.add_argument("--threads", type=integer(min=1), help="torch threads (default: torch's own)")
-    p.add_argument("--iou-samples", type=integer(min=100_000), default=100_000)
+    p.add_argument("--iou-samples", type=integer(min=100_000), default=100_000, metavar="N",
+                   help="points sampled for each object IoU (default and minimum 100000)")
     p.add_argument("--per-sequence", action="store_true",
                    help="also print each sequence's table (the JSON always has per_sequence)")
     p.add_argument("--json", action="store_true",

@@ -99,7 +99,8 @@ class NetConfig:
     mesh_resolution: int = 0
     """Grid points per axis of the SDF grid marching cubes runs on at inference; 0 = grid + 1."""
     ik_iterations: int = 30
-    """Gauss-Newton / Adam iterations of the inverse kinematics after the analytic start."""
+    """L-BFGS iterations of the inverse kinematics (recon.net.ik.solve) after the analytic
+    start (warm-started from the previous frame by the tracker)."""
     tactile: bool = True
     """Feed the tactile array (22 region forces M_j) to the net."""
     loss: LossWeights = field(default_factory=LossWeights)
