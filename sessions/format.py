@@ -145,25 +145,26 @@ def software_version() -> str:
         return "unknown"
 
 
-def sniff(path: str | Path) -> None:
-    """Raise SessionFormatError unless ``path`` is an existing file that starts like HDF5."""
+def sniff(path: str | Path, what: str = "session file") -> None:
+    """Raise SessionFormatError unless ``path`` is an existing file that starts like HDF5;
+    ``what`` names the kind of file expected in the messages."""
     p = Path(path)
     if not p.exists():
         raise SessionFormatError(f"{p}: no such file")
     if p.is_dir():
-        raise SessionFormatError(f"{p} is a directory, not a session file")
+        raise SessionFormatError(f"{p} is a directory, not a {what}")
     try:
         with open(p, "rb") as f:
             head = f.read(max(SNIFF_BYTES, len(HDF5_MAGIC)))
     except OSError as e:
         raise SessionFormatError(f"cannot read {p}: {e.strerror or e}") from None
     if not head:
-        raise SessionFormatError(f"{p} is empty (not a session file)")
+        raise SessionFormatError(f"{p} is empty (not a {what})")
     if not head.startswith(HDF5_MAGIC):
-        what = known_format(head)
-        if what:
-            raise SessionFormatError(f"{p} is {what}, not a session file")
-        raise SessionFormatError(f"{p} is not an HDF5 session file")
+        kind = known_format(head)
+        if kind:
+            raise SessionFormatError(f"{p} is {kind}, not a {what}")
+        raise SessionFormatError(f"{p} is not an HDF5 {what}")
 
 
 def check_version(version: object, path: str | Path = "") -> tuple[int, int]:

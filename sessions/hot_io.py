@@ -224,7 +224,7 @@ def export_hot(session_path: str | Path, root: str | Path, max_skew_ms: float = 
     ``points`` (point clouds as stored, or depth back-projected to camera-frame metres) and the
     glove ``force``; they have no ground truth.
     """
-    with _cleaned_on_failure() as claim:
+    with cleaned_on_failure() as claim:
         return _export_hot(session_path, Path(root), max_skew_ms, progress, claim)
 
 
@@ -258,7 +258,7 @@ def _export_hot(session_path, root: Path, max_skew_ms: float, progress, claim) -
                             extra["points"] if has_pts[i] else None, compressed=True)
                 if progress:
                     progress(1)
-            _add_to_split(seq_dir.parent.parent.parent, str(a.get("split") or "test"), str(a["name"]))
+            add_to_split(seq_dir.parent.parent.parent, str(a.get("split") or "test"), str(a["name"]))
             return seq_dir
         obj = (s.metadata.get("object") or s.path.stem).replace("-", "_").replace("/", "_")
         seq_dir = root / "live" / obj / "Sequence001" / "Depth001"
@@ -276,7 +276,7 @@ def _export_hot(session_path, root: Path, max_skew_ms: float, progress, claim) -
                         compressed=True)
             if progress:
                 progress(1)
-        _add_to_split(seq_dir.parent.parent.parent, "test", f"{obj}-Sequence001-Depth001")
+        add_to_split(seq_dir.parent.parent.parent, "test", f"{obj}-Sequence001-Depth001")
         return seq_dir
 
 
@@ -293,7 +293,7 @@ def _valid_points(pts: np.ndarray, camera_frame: bool) -> np.ndarray:
 
 
 @contextmanager
-def _cleaned_on_failure():
+def cleaned_on_failure():
     """``claim(dir)``: check that ``dir`` is empty and create it; if the export then fails
     (a full disk, an interrupt), every claimed directory is removed again, so that a retry is
     not refused by the half-written tree."""
@@ -319,7 +319,7 @@ def _check_empty(d: Path) -> None:
         raise OSError(f"cannot create {d}: {e.strerror or e}") from None
 
 
-def _add_to_split(class_dir: Path, split: str, name: str) -> None:
+def add_to_split(class_dir: Path, split: str, name: str) -> None:
     """Add ``name`` to ``class_dir/<split>.lst`` (creating the three lists if missing)."""
     for sp in ("train", "val", "test"):
         p = class_dir / f"{sp}.lst"
@@ -346,7 +346,7 @@ def export_open3d(session_path: str | Path, out_dir: str | Path,
     Open3D's RGBD pairs cannot take) flat grey placeholders, and ICP is point-to-plane. A frame
     without its colour image gets the grey placeholder too.
     """
-    with _cleaned_on_failure() as claim:
+    with cleaned_on_failure() as claim:
         return _export_open3d(session_path, Path(out_dir), progress, claim)
 
 

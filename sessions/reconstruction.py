@@ -426,7 +426,7 @@ def _open_h5(path: Path):
     """Read-only: plain for finished files, SWMR for one being written or interrupted."""
     import h5py
 
-    F.sniff(path)
+    F.sniff(path, what="reconstruction file")
     try:
         return h5py.File(path, "r")
     except Exception as e:
@@ -575,11 +575,10 @@ class Reconstruction:
     # ---- per-frame arrays -------------------------------------------------------------------
     def _i(self, i: int) -> int:
         n = self.frames
-        i = int(i)
-        if i < 0:
-            i += n
+        j = int(i)
+        i = j + n if j < 0 else j
         if not 0 <= i < n:
-            raise IndexError(f"reconstructed frame {i} out of range (0..{n - 1})")
+            raise IndexError(f"reconstructed frame {j} out of range (0..{n - 1})")
         return i
 
     def _col(self, name: str) -> np.ndarray:

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from drivers.errors import first_line
+from drivers.fileio import HDF5_FILE, file_format
 
 NAME = "export"
 HELP = ("export a session (--hot DIR, --open3d DIR) or a reconstruction S.recon.h5 (--meshes DIR, "
@@ -19,8 +20,9 @@ depth image in camera-frame metres, force from the calibration).
 camera_intrinsic.json and config.json for Open3D's reconstruction system.
 
 A reconstruction S.recon.h5 (capture reconstruct; metres in the result's frame):
---meshes DIR: hand_NNNNNN.ply and object_NNNNNN.ply per frame (--mesh-format obj for OBJ).
---gltf FILE: one animated binary glTF scene (.glb), frames shown at the session's times.
+--meshes DIR: hand_NNNNNN.ply and object_NNNNNN.ply per frame (--mesh-format obj for OBJ); DIR
+must not already hold exported meshes.
+--gltf FILE.glb: one animated binary glTF scene, frames shown at the session's times.
 --params FILE: hand pose, translation, shape and joints per frame (.npz or .json) with units,
 frame, handedness and the MANO convention stated.
 --hot DIR: the predictions in the HOT layout (mano, points_obj + faces, pc_hand; n.u.) beside
@@ -54,6 +56,30 @@ def _reconstruction_problem(path) -> str | None:
     return None
 
 
+def _readable_hdf5(path) -> bool:
+    """True when ``path`` opens as a plain HDF5 file: a file that is then not a reconstruction
+    is another kind of file, not a damaged one (SWMR is not tried: it opens truncated files)."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r"):
+            return True
+    except Exception:
+        return False
+
+
+def _write_error(e: OSError, target) -> str:
+    """One line for an OSError met while writing ``target``: the OS's reason and the path it
+    names (never a temporary file's name, never an errno prefix); an error raised with a
+    message of its own keeps it."""
+    if e.errno is None or not e.strerror:
+        return first_line(e)
+    where = str(e.filename or "")
+    if not where or Path(where).name.endswith(".tmp") or Path(where) == Path(str(target)):
+        return f"cannot write {target}: {e.strerror}"
+    return f"cannot write {target}: {e.strerror} ({where})"
+
+
 def run(args) -> int:
     from capture.cli import CommandError
 
@@ -62,7 +88,11 @@ def run(args) -> int:
         return _run_reconstruction(args)
     if args.meshes or args.gltf or args.params:
         from sessions.reconstruction import SUFFIX
-        if str(args.session).endswith(SUFFIX):   # named as a result: say what is wrong with it
+        p = Path(args.session)
+        # named as a result, missing, or an HDF5 file that does not open (truncated): say what
+        # is wrong with it; any other file is simply not a reconstruction
+        if str(args.session).endswith(SUFFIX) or not p.is_file() or \
+                (file_format(p) == HDF5_FILE and not _readable_hdf5(p)):
             raise CommandError(why)
         raise CommandError(f"{args.session} is not a reconstruction (S.recon.h5): --meshes, --gltf "
                            f"and --params export results of 'capture reconstruct'")
@@ -101,7 +131,6 @@ def _run_reconstruction(args) -> int:
 
     from capture.cli import CommandError
     from recon.reconstruct import export as X
-    from sessions.format import SessionFormatError
     from sessions.reconstruction import open_reconstruction
 
     if args.open3d:
@@ -112,16 +141,21 @@ def _run_reconstruction(args) -> int:
     if why:
         raise CommandError(why)
     refined = not args.net
+    target = args.meshes or args.gltf or args.params or args.hot
     try:
         with open_reconstruction(args.session) as r:
             if r.frames == 0:
                 raise CommandError(f"{args.session} has no reconstructed frames")
             partial = r.status != "complete"
+            n, planned = r.frames, r.planned_frames
             with tqdm(total=r.frames, unit="frame", desc="export", disable=None) as bar:
                 if args.meshes:
                     files = X.export_meshes(r, args.meshes, args.mesh_format, refined,
                                             progress=bar.update)
-                    out = f"{len(files)} meshes in {args.meshes}"
+                    empty = n - sum(q.name.startswith("object_") for q in files)
+                    out = f"{len(files)} meshes in {args.meshes}" + (
+                        f" ({empty} of {n} frames have an empty object mesh: no object file)"
+                        if empty else "")
                 elif args.gltf:
                     out = X.export_gltf(r, args.gltf, refined, progress=bar.update)
                 elif args.params:
@@ -136,10 +170,12 @@ def _run_reconstruction(args) -> int:
                                            f"give it with --session PATH")
                     with Session(src) as s:
                         out = X.export_hot(r, s, args.hot, refined, progress=bar.update)
-    except (SessionFormatError, ValueError, FileExistsError, OSError) as e:
+    except ValueError as e:          # SessionFormatError included
         raise CommandError(first_line(e)) from None
+    except OSError as e:             # FileExistsError included
+        raise CommandError(_write_error(e, target)) from None
     if partial:
-        print(f"note: {args.session} is partial (run 'capture reconstruct --resume'); "
-              f"exported the frames it has")
+        print(f"note: {args.session} is partial ({n} of {planned} planned frames: still being "
+              f"written, or run 'capture reconstruct --resume'); exported its {n} frames")
     print(f"wrote {out}")
     return 0

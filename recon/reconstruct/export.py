@@ -26,37 +26,76 @@ HAND_CONVENTION = (
     "result's hand_model is 'mano').")
 
 
+MESH_GLOBS = ("hand_*.ply", "object_*.ply", "hand_*.obj", "object_*.obj")
+"""Names of the files ``export_meshes`` writes: a folder already holding any is refused."""
+
+
 def _frames(r: Reconstruction, frames) -> list[int]:
     return list(range(r.frames)) if frames is None else [int(i) for i in frames]
+
+
+def _file_target(path, suffixes: tuple[str, ...], what: str) -> Path:
+    """``path`` as a Path after checking it can name the output file: its suffix is one of
+    ``suffixes`` (any case) and it is not a folder (ValueError, one line)."""
+    p = Path(path)
+    if p.suffix.lower() not in suffixes:
+        raise ValueError(f"{p}: {what} writes {' or '.join(suffixes)} files")
+    if p.is_dir():
+        raise ValueError(f"{p} is a folder; {what} writes one file ({' or '.join(suffixes)})")
+    return p
+
+
+def _mesh_dir(out_dir) -> Path:
+    """The mesh output folder, created: not a file, and holding no meshes of an earlier export
+    (they would mix with this one's; FileExistsError, one line)."""
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"{out} exists and is not a folder; --meshes writes into a folder")
+    if out.is_dir():
+        old = next((q for g in MESH_GLOBS for q in out.glob(g)), None)
+        if old is not None:
+            raise FileExistsError(f"{out} already holds exported meshes ({old.name}, ...); "
+                                  f"choose another folder or empty it")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OSError(f"cannot create {out}: {e.strerror or e}") from None
+    return out
 
 
 # ---- meshes ------------------------------------------------------------------------------------
 def export_meshes(r: Reconstruction, out_dir, fmt: str = "ply", refined: bool = True,
                   frames=None, progress: Callable[[int], None] | None = None) -> list[Path]:
     """``out_dir/hand_NNNNNN.<fmt>`` and ``object_NNNNNN.<fmt>`` per frame, NNNNNN the session's
-    camera frame index (trimesh; PLY binary or OBJ); an empty object mesh writes no file.
+    camera frame index (trimesh; PLY binary or OBJ; vertices in metres, the result's frame); an
+    empty object mesh writes no file. ``out_dir`` must not hold meshes of an earlier export
+    (FileExistsError); if the export fails or is interrupted, the files it wrote are removed.
     Returns the files written."""
     import trimesh
 
     if fmt not in ("ply", "obj"):
         raise ValueError(f"mesh format must be ply or obj, not {fmt!r}")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = _mesh_dir(out_dir)
     faces = r.hand_faces
-    written = []
-    for i in _frames(r, frames):
-        h = r.hand(i, refined)
-        parts = [("hand", h.vertices, faces)]
-        v, f = r.object_mesh(i)
-        if len(f):
-            parts.append(("object", v, f))
-        for name, v, f in parts:
-            m = trimesh.Trimesh(np.asarray(v, np.float64), np.asarray(f, np.int64), process=False)
-            p = out / f"{name}_{int(r.camera_index[i]):06d}.{fmt}"
-            m.export(p)
-            written.append(p)
-        if progress:
-            progress(1)
+    written: list[Path] = []
+    try:
+        for i in _frames(r, frames):
+            h = r.hand(i, refined)
+            parts = [("hand", h.vertices, faces)]
+            v, f = r.object_mesh(i)
+            if len(f):
+                parts.append(("object", v, f))
+            for name, v, f in parts:
+                m = trimesh.Trimesh(np.asarray(v, np.float64), np.asarray(f, np.int64), process=False)
+                p = out / f"{name}_{int(r.camera_index[i]):06d}.{fmt}"
+                written.append(p)
+                m.export(p)
+            if progress:
+                progress(1)
+    except BaseException:
+        for p in written:          # a retry is not refused by a half-written folder
+            p.unlink(missing_ok=True)
+        raise
     return written
 
 
@@ -65,7 +104,9 @@ def export_gltf(r: Reconstruction, path, refined: bool = True, frames=None, fps:
                 progress: Callable[[int], None] | None = None) -> Path:
     """One binary glTF 2.0 scene (.glb) for any viewer: per frame a hand node and an object
     node, shown in turn by a step-interpolated scale animation at the frames' session times
-    (``fps``: a fixed rate instead). Metres, the result's frame."""
+    (``fps``: a fixed rate instead). Metres, the result's frame. ``path`` must end in .glb
+    (a .gltf file is JSON text, which this binary container is not)."""
+    path = _file_target(path, (".glb",), "--gltf")
     idx = _frames(r, frames)
     if not idx:
         raise ValueError(f"{r.path} has no frames to export")
@@ -141,7 +182,6 @@ def export_gltf(r: Reconstruction, path, refined: bool = True, frames=None, fps:
     js += b" " * ((-len(js)) % 4)
     binary = b"".join(bin_parts)
     total = 12 + 8 + len(js) + 8 + len(binary)
-    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
 
     def write(fh) -> None:
@@ -158,10 +198,15 @@ def export_gltf(r: Reconstruction, path, refined: bool = True, frames=None, fps:
 # ---- parameters --------------------------------------------------------------------------------
 def hand_params_doc(r: Reconstruction) -> dict:
     """Every frame's hand parameters (net and refined) with units, frame, handedness and the
-    MANO convention stated."""
+    MANO convention stated, and what the result is: ``status`` (complete, or partial: only
+    ``frames`` of ``planned_frames`` written), the refinement that ran (``refine``: a session
+    without a glove runs 'fixed' whatever was asked, ``refine_requested``) and the turns."""
     from recon.hand import KEYPOINT_NAMES
 
     net, ref = r.hand_params(False), r.hand_params(True)
+    asked = r.config.get("refine")
+    ran = r.summary.get("refine_mode") or (
+        asked if r.has_forces or asked == "off" else "fixed")   # the pipeline's rule
     meta = {"format": "vitam-hand-params", "version": "1.0", "units": "metres (lengths), radians (angles)",
             "frame": r.frame, "frame_note": ("world: table frame, z up, from the session's camera "
                                              "extrinsics (HOT imports: HOT's world frame)"
@@ -169,8 +214,10 @@ def hand_params_doc(r: Reconstruction) -> dict:
                                              "camera: x right, y down, z forward (no extrinsics stored)"),
             "handedness": "right", "hand_model": str(r.f.attrs.get("hand_model", "")),
             "convention": HAND_CONVENTION, "joint_names": list(KEYPOINT_NAMES),
-            "source_session": r.source.get("path", ""), "result": str(r.path),
-            "model_sha256": r.model.get("sha256"), "refine": r.config.get("refine")}
+            "source_session": r.source.get("path", ""), "result": str(Path(r.path).resolve()),
+            "model_sha256": r.model.get("sha256"), "refine": ran, "refine_requested": asked,
+            "turns": int(r.config.get("turns") or 1), "status": r.status,
+            "frames": int(r.frames), "planned_frames": int(r.planned_frames)}
     arrays = {"camera_index": r.camera_index, "glove_index": r.glove_index,
               "timestamp_s": r.timestamps}
     for name, d in (("net", net), ("refined", ref)):
@@ -180,20 +227,18 @@ def hand_params_doc(r: Reconstruction) -> dict:
 
 
 def export_params(r: Reconstruction, path) -> Path:
-    """``.npz`` (arrays + a ``meta`` JSON string) or ``.json`` (everything as lists)."""
-    path = Path(path)
+    """``.npz`` (arrays + a ``meta`` JSON string) or ``.json`` (everything as lists); lengths in
+    metres, angles in radians (``hand_params_doc``)."""
+    path = _file_target(path, (".npz", ".json"), "--params")
     doc = hand_params_doc(r)
     path.parent.mkdir(parents=True, exist_ok=True)
-    if path.suffix == ".npz":
+    if path.suffix.lower() == ".npz":
         atomic_write(path, lambda f: np.savez(f, meta=np.array(json.dumps(doc["meta"])),
                                               **doc["arrays"]))
-    elif path.suffix == ".json":
+    else:
         out = dict(doc["meta"])
-        out["frames"] = int(len(doc["arrays"]["camera_index"]))
         out.update({k: np.asarray(v).tolist() for k, v in doc["arrays"].items()})
         atomic_write_text(path, json.dumps(out))
-    else:
-        raise ValueError(f"{path}: --params writes .npz or .json")
     return path
 
 
@@ -206,9 +251,12 @@ def export_hot(r: Reconstruction, session, root, refined: bool = True,
     predicted object) and ``pc_hand`` (the hand's vertices), positions in n.u. The normalisation
     is the session's (HOT imports) or, for live recordings, the first frame's predicted object
     (its vertices are written as ``pc_ply``, so readers recover it). ``session``: the open
-    source ``sessions.reader.Session`` (checked to be this result's)."""
-    from drivers.hot import write_frame, write_splits
+    source ``sessions.reader.Session`` (checked to be this result's). The sequence is added to
+    its split list beside those already under ``root`` (as the session export does); the
+    sequence folder must be empty, and is removed again if the export fails or is interrupted."""
+    from drivers.hot import write_frame
     from recon.hand.hot_adapter import normalisation, world_params_to_hot
+    from sessions.hot_io import add_to_split, cleaned_on_failure
 
     from .frames import SessionFrames
     from .config import ReconstructConfig
@@ -240,8 +288,6 @@ def export_hot(r: Reconstruction, session, root, refined: bool = True,
     obj = str(meta.get("object") or Path(session.path).stem).replace("-", "_").replace("/", "_")
     seq_dir = Path(root) / cls / obj / str(meta.get("sequence") or "Sequence001") / \
         str(meta.get("view") or "Depth001")
-    if seq_dir.exists() and any(seq_dir.iterdir()):
-        raise FileExistsError(f"{seq_dir} exists and is not empty")
     n = lambda p: ((np.asarray(p, np.float64) - c) / s)   # noqa: E731
     # each prediction under its source frame's name (a HOT import's own frame numbers, else the
     # camera frame + 1), so that a partial result lines up with the source's ground truth
@@ -249,25 +295,27 @@ def export_hot(r: Reconstruction, session, root, refined: bool = True,
                if "hot" in session.f and "frame_number" in session.f["hot"] else None)
     params = r.hand_params(refined)
     rows = world_params_to_hot(params["pose"], params["trans"])
-    for i in range(r.frames):
-        ci, gi = int(r.camera_index[i]), int(r.glove_index[i])
-        pts = fr.points(ci)
-        force = fr.forces(gi)
-        h = r.hand(i, refined)
-        v, f = r.object_mesh(i)
-        pc = {"points": n(pts), "force": np.zeros((24, 48)) if force is None else force,
-              "pc_ply": np.asarray(ply, np.float32)}
-        rw = rows[i].copy()
-        # HOT's hand: world = R_fix @ model(rows 1-16) + row 0; our hand is model(pose) + trans,
-        # which world_params_to_hot maps exactly (the wrist is the model's origin)
-        points = {"mano": rw, "pc_hand": n(h.vertices)}
-        if len(f):
-            points.update(points_obj=n(v).astype(np.float32), faces=np.asarray(f, np.int32))
-        number = int(numbers[ci]) if numbers is not None else ci + 1
-        write_frame(seq_dir / f"Frame{number:03d}", pc, points)
-        if progress:
-            progress(1)
-    name = f"{obj}-{seq_dir.parent.name}-{seq_dir.name}"
-    split = str(meta.get("split") or "test")       # the source's split, so the lists agree
-    write_splits(seq_dir.parent.parent.parent, {split if split in ("train", "val", "test") else "test": [name]})
+    with cleaned_on_failure() as claim:
+        claim(seq_dir)           # FileExistsError unless empty; removed again on any failure
+        for i in range(r.frames):
+            ci, gi = int(r.camera_index[i]), int(r.glove_index[i])
+            pts = fr.points(ci)
+            force = fr.forces(gi)
+            h = r.hand(i, refined)
+            v, f = r.object_mesh(i)
+            pc = {"points": n(pts), "force": np.zeros((24, 48)) if force is None else force,
+                  "pc_ply": np.asarray(ply, np.float32)}
+            rw = rows[i].copy()
+            # HOT's hand: world = R_fix @ model(rows 1-16) + row 0; our hand is model(pose) +
+            # trans, which world_params_to_hot maps exactly (the wrist is the model's origin)
+            points = {"mano": rw, "pc_hand": n(h.vertices)}
+            if len(f):
+                points.update(points_obj=n(v).astype(np.float32), faces=np.asarray(f, np.int32))
+            number = int(numbers[ci]) if numbers is not None else ci + 1
+            write_frame(seq_dir / f"Frame{number:03d}", pc, points)
+            if progress:
+                progress(1)
+        name = f"{obj}-{seq_dir.parent.name}-{seq_dir.name}"
+        # the source's split, so the lists agree; added to the lists already there
+        add_to_split(seq_dir.parent.parent.parent, str(meta.get("split") or "test"), name)
     return seq_dir
