@@ -101,9 +101,13 @@ def _check_writable_dir(path, option: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import os
+    import signal
+    import sys
     from pathlib import Path
 
     from capture.cli import CommandError
+    from capture.interrupts import interrupted, sigterm_as_interrupt
 
     w = h = None
     if args.resolution is not None:
@@ -114,10 +118,19 @@ def run(args: argparse.Namespace) -> int:
                 from None
     if args.workers < 1:
         raise CommandError("--workers must be >= 1")
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        cores = os.cpu_count() or 1
+    if args.workers > cores:
+        print(f"capture simulate: note: --workers {args.workers} is more than the {cores} "
+              f"cores this process may use: the run is not faster, only uses more memory",
+              file=sys.stderr)
     if args.fps <= 0:
         raise CommandError("--fps must be > 0")
     out = Path(args.out)
-    from recon.sim.generate import SimConfig, generate, holds_dataset, session_names
+    from recon.sim.generate import (INCOMPLETE, SimConfig, generate, holds_dataset,
+                                    session_names)
 
     try:
         cfg = SimConfig(categories=args.categories, sequences=args.sequences, frames=args.frames,
@@ -132,7 +145,9 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise CommandError(f"--out {out} exists and is not a directory")
     if out.is_dir() and any(out.iterdir()):
-        what = "a simulated dataset" if holds_dataset(out) else "files"
+        what = ("an incomplete simulated dataset (an interrupted run)"
+                if (out / INCOMPLETE).exists() else
+                "a simulated dataset" if holds_dataset(out) else "files")
         raise CommandError(f"--out {out} already holds {what}: choose a new --out or remove it")
     _check_writable_dir(out, "--out")
     if args.sessions:
@@ -145,6 +160,8 @@ def run(args: argparse.Namespace) -> int:
                                f"{f' (and {len(taken) - 1} more)' if len(taken) > 1 else ''}"
                                f" of this run: choose another --sessions or remove them")
         _check_writable_dir(sessions, "--sessions")
+    from concurrent.futures.process import BrokenProcessPool
+
     from tqdm import tqdm
 
     bar = tqdm(total=cfg.sequences * cfg.frames, unit="frame", disable=args.quiet,
@@ -154,20 +171,39 @@ def run(args: argparse.Namespace) -> int:
         bar.update(r["frames"])
         bar.set_postfix_str(f"{r['object']}-Sequence{r['sequence']:03d}")
 
+    partial = (f"{out} holds a partial dataset: remove it (or choose another --out) before "
+               f"simulating again; {out / INCOMPLETE} marks it, readers refuse it")
+    old_term = sigterm_as_interrupt()
     try:
-        results = generate(out, cfg, workers=args.workers, progress=progress)
-    except KeyboardInterrupt:
-        raise CommandError(f"interrupted; {out} holds a partial dataset: remove it (or choose "
-                           f"another --out) before simulating again", 130) from None
+        try:
+            results = generate(out, cfg, workers=args.workers, progress=progress)
+        except (KeyboardInterrupt, ImportError) as e:
+            if not interrupted(e):
+                raise
+            raise CommandError(f"interrupted; {partial}", 130) from None
+        except (OSError, MemoryError, BrokenProcessPool) as e:  # disk full, out of memory, ...
+            from drivers.errors import first_line
+
+            what = ("a worker process died (out of memory?)" if isinstance(e, BrokenProcessPool)
+                    else f"{type(e).__name__}: {first_line(e)}" if isinstance(e, MemoryError)
+                    else f"failed: {first_line(e)}")
+            raise CommandError(f"{what}; {partial}") from None
+        finally:
+            bar.close()
+        if args.sessions:
+            from recon.sim.generate import write_sessions
+
+            try:
+                paths = write_sessions(out, args.sessions, fps=args.fps)
+            except KeyboardInterrupt:
+                raise CommandError(f"interrupted while writing the session files: {out} is "
+                                   f"complete, {args.sessions} holds some of this run's "
+                                   f"session files (the last one partial)", 130) from None
+            print(f"wrote {len(paths)} session files to {args.sessions}")
     finally:
-        bar.close()
+        signal.signal(signal.SIGTERM, old_term)
     n_frames = sum(r["frames"] for r in results)
     secs = sum(r["seconds"] for r in results)
-    if args.sessions:
-        from recon.sim.generate import write_sessions
-
-        paths = write_sessions(out, args.sessions, fps=args.fps)
-        print(f"wrote {len(paths)} session files to {args.sessions}")
     print(f"wrote {len(results)} sequences ({n_frames} frames, {cfg.views} view(s) each) to {out}"
           f" in {secs:.1f} s of worker time ({secs / max(n_frames, 1):.2f} s/frame)")
     return 0

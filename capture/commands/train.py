@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from capture.args import integer
+from capture.args import integer, number
 
 NAME = "train"
 HELP = "train the visual-tactile tracking net (recon.net) on HOT-layout data"
@@ -48,19 +48,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--init", metavar="CKPT", default=None,
                    help="start from this checkpoint's weights (same --config) with a fresh Adam; "
                         "epochs count on from its epoch")
-    p.add_argument("--lr-scale", type=float, default=1.0, metavar="X",
+    p.add_argument("--lr-scale", type=number(min=0, min_open=True, max=10), default=1.0,
+                   metavar="X",
                    help="multiply the config's learning rates (e.g. 0.2 to fine-tune --init)")
-    p.add_argument("--vote-weight", type=float, default=None, metavar="W",
+    p.add_argument("--vote-weight", type=number(min=0), default=None, metavar="W",
                    help="weight of the per-point vote loss (default: the config's; 0 = the "
                         "paper's objective; docs/network.md)")
     p.add_argument("--max-sequences", type=integer(min=1), default=None,
                    help="use at most this many sequences per split")
-    p.add_argument("--threads", type=integer(min=1), default=None, help="torch threads")
+    p.add_argument("--threads", type=integer(min=1, max=1024), default=None,
+                   help="torch threads (default: torch's, one per core)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def run(args: argparse.Namespace) -> int:
+    import signal
+    from pathlib import Path
+
     from capture.cli import CommandError
+    from capture.interrupts import interrupted, sigterm_as_interrupt
     from drivers.errors import HotFormatError
     from recon.net.train import TrainConfig, train
 
@@ -92,14 +98,21 @@ def run(args: argparse.Namespace) -> int:
         bar.update(1)
         bar.set_postfix_str(" ".join(f"{k} {v:.4g}" for k, v in terms.items()))
 
+    old_term = sigterm_as_interrupt()         # SIGTERM: as Ctrl-C, the last checkpoint kept
     try:
         res = train(cfg, progress)
     except (HotFormatError, ValueError) as e:
         raise CommandError(str(e)) from None
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ImportError) as e:
+        if not interrupted(e):
+            raise
+        if not (Path(cfg.out) / "last.safetensors").is_file():
+            raise CommandError(f"interrupted before the first epoch finished: nothing saved in "
+                               f"{cfg.out} (start the run again)", 130) from None
         raise CommandError(f"interrupted; the checkpoint of the last finished epoch is kept in "
                            f"{cfg.out} (--resume continues from it)", 130) from None
     finally:
+        signal.signal(signal.SIGTERM, old_term)
         if bar is not None:
             bar.close()
     last = res.history[-1] if res.history else {}

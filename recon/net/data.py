@@ -56,8 +56,12 @@ def split_names(root, split: str) -> set[str]:
 
 
 def split_sequences(root, split: str | None) -> list[Path]:
-    """The ``DepthNNN`` directories under ``root`` whose name is in the split (all for None)."""
+    """The ``DepthNNN`` directories under ``root`` whose name is in the split (all for None).
+    HotFormatError for a simulation that never finished (``recon.sim.writer.check_complete``)."""
+    from recon.sim.writer import check_complete
+
     paths = find_sequences(root)
+    check_complete(root)
     if split is None:
         return paths
     names = split_names(root, split)
@@ -125,6 +129,19 @@ class _Bank:
     forces: np.ndarray        # (24, 48) float32 HOT units
 
 
+def _has_depth(seq_dir: Path) -> bool:
+    """False when ``seq_dir`` (DepthNNN) is a simulation written without depth (its
+    ``sim.json`` says so); True otherwise (real data: its clouds are checked when read)."""
+    import json
+
+    meta = Path(seq_dir).parent / "sim.json"
+    try:
+        doc = json.loads(meta.read_text())
+    except (OSError, ValueError):
+        return True
+    return (doc.get("config") or {}).get("depth", True) is not False
+
+
 def as_roots(root) -> list:
     """One root or a list of roots (str / Path)."""
     return [root] if isinstance(root, (str, Path)) else list(root)
@@ -144,6 +161,11 @@ class HotPairs:
             paths += split_sequences(r, split)[:max_sequences]
         if not paths:
             raise HotFormatError(f"{root}: no sequences in split {split!r}")
+        for p in paths:
+            if not _has_depth(p):
+                raise HotFormatError(f"{p} was simulated without depth ('capture simulate "
+                                     f"--no-depth'): its point clouds are empty, the net "
+                                     f"needs them")
         self.hand = hand or default_hand()
         self.seqs = [load_gt_sequence(p, max_frames) for p in paths]
         self.views = [HotSequence(p) for p in paths]

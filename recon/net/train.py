@@ -26,11 +26,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from drivers.errors import HotFormatError
+
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import NetConfig
 from .data import Augment, HotPairs, SampleConfig, as_roots, collate, split_sequences
 from .model import TrackingNet, losses
 
+MAX_THREADS = 1024
+"""Most torch threads (``--threads``): far above any CPU's cores; torch crashes (SIGSEGV) when
+asked for ~100000."""
 LOG_FIELDS = ("epoch", "seconds", "loss", "flow", "sdf", "hand", "contact", "classifier", "vote",
               "val_kp_mm", "val_sdf_mm", "val_iou_pct", "val_cd_mm", "val_mpjpe_mm")
 
@@ -75,6 +80,9 @@ class TrainConfig:
             raise ValueError(f"{self.init}: no such checkpoint to start from")
         if not isinstance(self.val_every, int) or self.val_every < 1:
             raise ValueError("val_every must be an integer >= 1")
+        if self.threads is not None and not (isinstance(self.threads, int)
+                                             and 1 <= self.threads <= MAX_THREADS):
+            raise ValueError(f"--threads must be between 1 and {MAX_THREADS}, got {self.threads!r}")
         if self.augment is not None:
             Augment(**self.augment)
         self.net_config()
@@ -164,7 +172,10 @@ def train(cfg: TrainConfig, progress=None) -> TrainResult:
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ValueError(f"--out {out} is not a writable directory ({e.strerror or e})") from None
     last = out / "last.safetensors"
     ncfg = cfg.net_config()
     torch.manual_seed(cfg.seed)
@@ -197,13 +208,14 @@ def train(cfg: TrainConfig, progress=None) -> TrainResult:
                   max_frames=cfg.max_frames, augment=aug)
     val_root, val_split = (cfg.val_data, None) if cfg.val_data else (cfg.data, "val")
     val = None
+    if cfg.val_data and not any(split_sequences(r, None) for r in as_roots(cfg.val_data)):
+        raise HotFormatError(f"--val-data {cfg.val_data}: no sequences to validate on")
     if any(split_sequences(r, val_split) for r in as_roots(val_root)):
         val = HotPairs(val_root, val_split, ncfg, SampleConfig(seed=cfg.seed + 1), hand=ds.hand,
                        max_sequences=cfg.max_sequences, max_frames=cfg.max_frames)
     log = out / "log.csv"
-    if not cfg.resume or not log.is_file():
-        with log.open("w", newline="") as f:
-            csv.writer(f).writerow(LOG_FIELDS)
+    if resuming:
+        _sync_log(log, history)
     tb = _tensorboard(out)
     meta = {}
     for epoch in range(start, cfg.epochs):
@@ -234,17 +246,19 @@ def train(cfg: TrainConfig, progress=None) -> TrainResult:
                 row.update(validate_tracking(net, val_root, val_split, ds.hand, cfg))
         row["seconds"] = time.perf_counter() - t0
         history.append(row)
-        with log.open("a", newline="") as f:
-            csv.writer(f).writerow([row.get(k, "") for k in LOG_FIELDS])
+        meta = {"epoch": epoch + 1, "history": history, "train": cfg.to_dict(),
+                "software": _software_version(), "data": data_provenance(cfg),
+                "validation": {k: v for k, v in row.items() if k.startswith("val_")}}
+        # the checkpoint first, then its log row: an interruption in between leaves a row to
+        # add on --resume (_sync_log), never a row of an epoch that was not saved, and an
+        # interrupted first epoch leaves no log.csv (OUT holds no run: check_out accepts it)
+        save_checkpoint(last, net, meta, extra=_opt_state(opt, params))
+        _append_log(log, [row])
         if tb is not None:
             for k, v in row.items():
                 if k != "epoch" and isinstance(v, float):
                     tb.add_scalar(k, v, epoch + 1)
             tb.flush()
-        meta = {"epoch": epoch + 1, "history": history, "train": cfg.to_dict(),
-                "software": _software_version(), "data": data_provenance(cfg),
-                "validation": {k: v for k, v in row.items() if k.startswith("val_")}}
-        save_checkpoint(last, net, meta, extra=_opt_state(opt, params))
     if tb is not None:
         tb.close()
     if cfg.error_model and val is not None and last.is_file():
@@ -257,6 +271,34 @@ def train(cfg: TrainConfig, progress=None) -> TrainResult:
             meta["error_model_epoch"] = meta["epoch"]
             save_checkpoint(last, net, meta, extra=extra)
     return TrainResult(history, last if last.is_file() else None)
+
+
+def _append_log(log: Path, rows: list) -> None:
+    """Append ``rows`` (history dicts) to ``log`` (CSV, LOG_FIELDS), with the header when the
+    file is new."""
+    new = not log.is_file()
+    with log.open("a", newline="") as f:
+        w = csv.writer(f)
+        if new:
+            w.writerow(LOG_FIELDS)
+        for row in rows:
+            w.writerow([row.get(k, "") for k in LOG_FIELDS])
+
+
+def _sync_log(log: Path, history: list) -> None:
+    """On --resume: add the checkpoint's epochs that ``log`` lacks after its last row (an
+    interruption between saving a checkpoint and logging its epoch). A missing log is started
+    afresh with the next epoch (as before)."""
+    if not log.is_file():
+        return
+    try:
+        with log.open(newline="") as f:
+            done = [int(r["epoch"]) for r in csv.DictReader(f) if r.get("epoch", "").isdigit()]
+    except (OSError, ValueError, KeyError, csv.Error):
+        return                                  # not ours to repair: leave it as it is
+    last = max(done, default=None)
+    if last is not None:
+        _append_log(log, [r for r in history if int(r.get("epoch", 0)) > last])
 
 
 @torch.no_grad()

@@ -15,10 +15,18 @@ import numpy as np
 
 from .objects import CATEGORIES, make_object, sample_surface
 from .sensor import SENSORS, SensorConfig
+from .writer import INCOMPLETE
 
 PC_PLY_POINTS = 10000
 MAX_RESOLUTION = 4096
 """Largest depth image side (``--resolution``); larger images do not fit in memory."""
+MAX_SEQUENCES = 100_000
+"""Most sequences of one run (``--sequences``; 300 x 40 frames take ~15 min on 2 cores)."""
+MAX_VIEWS = 64
+"""Most camera views per sequence (``--views``)."""
+MAX_OCCUPANCY_POINTS = 2_000_000
+"""Most occupancy samples per frame (``--occupancy-points``; HOT has 100000; each point costs
+~70 bytes of working memory and 16 bytes on disk)."""
 
 
 @dataclass
@@ -62,16 +70,18 @@ class SimConfig:
         bad = [c for c in self.categories if c not in CATEGORIES]
         if bad or not self.categories:
             raise ValueError(f"unknown object categories {bad} (choose from {', '.join(CATEGORIES)})")
-        if self.sequences < 1:
-            raise ValueError("--sequences must be >= 1")
+        if not 1 <= self.sequences <= MAX_SEQUENCES:
+            raise ValueError(f"--sequences must be between 1 and {MAX_SEQUENCES}, got "
+                             f"{self.sequences}")
         if not 2 <= self.frames <= 1000:
             raise ValueError("--frames must be between 2 and 1000 (HOT-like sequences use 50-100)")
-        if self.views < 1:
-            raise ValueError("--views must be >= 1")
+        if not 1 <= self.views <= MAX_VIEWS:
+            raise ValueError(f"--views must be between 1 and {MAX_VIEWS}, got {self.views}")
         if not 0 <= self.hand_shape <= 3:
             raise ValueError("--hand-shape must be between 0 and 3")
-        if self.occupancy_points < 0:
-            raise ValueError("--occupancy-points must be >= 0")
+        if not 0 <= self.occupancy_points <= MAX_OCCUPANCY_POINTS:
+            raise ValueError(f"--occupancy-points must be between 0 and {MAX_OCCUPANCY_POINTS}"
+                             f" (HOT has 100000), got {self.occupancy_points}")
         from .camera import camera_preset
 
         preset = camera_preset(self.camera)          # validates the name
@@ -258,8 +268,31 @@ torch, OpenBLAS and Open3D's (Embree/TBB, OpenMP) pools would otherwise each sta
 core in every worker and fight over the cores (2 workers were slower than 1 on 2 cores)."""
 
 
-def _init_worker(cfg: SimConfig, out: str, cores=None) -> None:
+def _die_with_parent(parent: int | None) -> None:
+    """Linux: this process gets SIGTERM when its parent dies (a killed ``capture simulate``
+    must not leave workers writing into its output); exits at once when the parent is already
+    gone. Elsewhere nothing."""
+    import ctypes
     import os
+    import signal
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)       # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # pragma: no cover - not Linux
+        return
+    if parent is not None and os.getppid() != parent:
+        os._exit(1)
+
+
+def _init_worker(cfg: SimConfig, out: str, cores=None, parent: int | None = None) -> None:
+    import os
+    import signal
+
+    # Ctrl-C reaches the whole process group: the parent stops the pool, a worker must not
+    # raise KeyboardInterrupt into its job (or its start-up) and print a traceback
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent(parent)
 
     if cores is not None:
         # one core per worker: Open3D's TBB pool sizes itself from the affinity mask, and
@@ -286,7 +319,12 @@ def _work(job: Job) -> dict:
 
 def generate(out: str | Path, cfg: SimConfig, workers: int = 1, progress=None) -> list[dict]:
     """Generate ``cfg.sequences`` sequences under ``out`` (+ split files). ``progress(summary)``
-    is called after each finished sequence. Returns the summaries in job order."""
+    is called after each finished sequence. Returns the summaries in job order.
+
+    ``out/SIMULATION_INCOMPLETE.txt`` (``INCOMPLETE``) marks the dataset until its split files are written:
+    an interrupted or failed run leaves it, and readers (``recon.net.data``, ``recon.sim.stats``)
+    refuse such a root. On an exception (KeyboardInterrupt included) the worker processes are
+    stopped at once, queued sequences are not started, and the exception is raised."""
     from .writer import write_split_files
 
     out = Path(out)
@@ -294,6 +332,10 @@ def generate(out: str | Path, cfg: SimConfig, workers: int = 1, progress=None) -
         # writing into an old run would mix two runs' frames and rewrite its split files
         raise FileExistsError(f"{out} is not empty: generate into a new or empty directory")
     out.mkdir(parents=True, exist_ok=True)
+    marker = out / INCOMPLETE
+    marker.write_text("capture simulate is writing this dataset, or was interrupted while "
+                      "writing it: its sequences and split files are partial. Remove the "
+                      "directory and simulate again.\n")
     todo = jobs(cfg)
     results: list[dict] = []
     if workers <= 1:
@@ -303,46 +345,7 @@ def generate(out: str | Path, cfg: SimConfig, workers: int = 1, progress=None) -
             if progress:
                 progress(r)
     else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        import os
-
-        ctx = mp.get_context("spawn")
-        cores = None
-        try:
-            avail = sorted(os.sched_getaffinity(0))
-        except AttributeError:  # pragma: no cover - not Linux
-            avail = []
-        if PIN_WORKERS and 1 < workers <= len(avail):
-            cores = ctx.Queue()
-            for k in range(workers):
-                cores.put(avail[k % len(avail)])
-        # spawned workers inherit the environment: single-threaded pools from the start
-        saved = {k: os.environ.get(k) for k in THREAD_ENV}
-        os.environ.update({k: "1" for k in THREAD_ENV})
-        try:
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                                     initializer=_init_worker,
-                                     initargs=(cfg, str(out), cores)) as ex:
-                futs = [ex.submit(_work, j) for j in todo]     # starts the workers
-                for k, v in saved.items():        # the parent's own environment as it was
-                    if v is None:
-                        os.environ.pop(k, None)
-                    else:
-                        os.environ[k] = v
-                saved = {}
-                for fu in as_completed(futs):
-                    r = fu.result()
-                    results.append(r)
-                    if progress:
-                        progress(r)
-        finally:
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
+        results = _generate_parallel(out, cfg, todo, min(workers, len(todo)), progress)
     results.sort(key=lambda r: r["index"])
     entries: dict[str, list[tuple[str, str]]] = {}
     for r in results:
@@ -350,12 +353,82 @@ def generate(out: str | Path, cfg: SimConfig, workers: int = 1, progress=None) -
             entries.setdefault(r["class_id"], []).append(
                 (r["split"], f"{r['object']}-Sequence{r['sequence']:03d}-Depth{v + 1:03d}"))
     write_split_files(out, entries)
+    marker.unlink()
+    return results
+
+
+def _generate_parallel(out: Path, cfg: SimConfig, todo: list[Job], workers: int,
+                       progress) -> list[dict]:
+    """``todo`` on ``workers`` spawned processes (see ``generate``)."""
+    import multiprocessing as mp
+    import os
+    import signal
+    import threading
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    ctx = mp.get_context("spawn")
+    cores = None
+    try:
+        avail = sorted(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        avail = []
+    if PIN_WORKERS and 1 < workers <= len(avail):
+        cores = ctx.Queue()
+        for k in range(workers):
+            cores.put(avail[k % len(avail)])
+    results: list[dict] = []
+    # spawned workers inherit the environment (single-threaded pools from the start) and an
+    # ignored SIGINT (a Ctrl-C during their start-up must not print tracebacks; see
+    # _init_worker); both are the parent's own again once the workers are started
+    saved = {k: os.environ.get(k) for k in THREAD_ENV}
+    os.environ.update({k: "1" for k in THREAD_ENV})
+    main = threading.current_thread() is threading.main_thread()   # signal needs the main one
+    old_int = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+
+    def restore() -> None:
+        nonlocal saved, old_int
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+        saved = {}
+        if old_int is not None:
+            signal.signal(signal.SIGINT, old_int)
+            old_int = None
+
+    ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                             initargs=(cfg, str(out), cores, os.getpid()))
+    futs = []
+    try:
+        futs = [ex.submit(_work, j) for j in todo]     # starts the workers
+        restore()
+        for fu in as_completed(futs):
+            r = fu.result()
+            results.append(r)
+            if progress:
+                progress(r)
+    except BaseException:
+        restore()
+        # stop now: nothing queued starts, the running sequences are abandoned (the
+        # INCOMPLETE marker stays); shutdown alone would finish every queued sequence first
+        for fu in futs:
+            fu.cancel()
+        for proc in list((getattr(ex, "_processes", None) or {}).values()):
+            proc.terminate()
+        ex.shutdown(wait=True, cancel_futures=True)
+        raise
+    finally:
+        restore()
+    ex.shutdown(wait=True)
     return results
 
 
 def holds_dataset(root: str | Path) -> bool:
-    """Whether ``root`` holds a simulated dataset (a ``CLASS/OBJECT/SequenceNNN/sim.json``)."""
-    return any(Path(root).glob("*/*/Sequence*/sim.json"))
+    """Whether ``root`` holds a simulated dataset (a ``CLASS/OBJECT/SequenceNNN/sim.json``),
+    complete or not."""
+    return any(Path(root).glob("*/*/Sequence*/sim.json")) or (Path(root) / INCOMPLETE).exists()
+
 
 
 def session_names(cfg: SimConfig) -> list[str]:

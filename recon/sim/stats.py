@@ -121,7 +121,10 @@ def collect(root: str | Path, cfg: StatsConfig = StatsConfig(), progress=None) -
     from drivers.hot import HotSequence, find_sequences
     from recon.geometry import MeshQuery
 
+    from .writer import check_complete
+
     seqs = find_sequences(root)
+    check_complete(root)
     if not seqs:
         raise HotFormatError(f"{root} holds no HOT sequences (DepthNNN/FrameNNN/pointcloud.npz)")
     lay = default_layout()
@@ -137,7 +140,7 @@ def collect(root: str | Path, cfg: StatsConfig = StatsConfig(), progress=None) -
                          "n_regions", "cloud")}
     n_frames = n_force = 0
     runs: list[int] = []
-    last_seq, prev_active, run_len = None, None, None
+    last_seq, run_len = None, None
     for i, (sq, fr) in enumerate(frames):
         pc, pt = fr.pointcloud(), fr.points()
         missing = [k for k in ("force", "pc_ply") if k not in pc] + \
@@ -270,11 +273,21 @@ def sim_stats(real_root: str | Path, sim_root: str | Path, cfg: StatsConfig = St
     "sim": stats, "rows": compare(...), "targets_met": bool, "config": cfg fields}."""
     from dataclasses import asdict
 
-    for name, root in (("--real", real_root), ("--sim", sim_root)):
-        if not Path(root).is_dir():
-            from drivers.errors import HotFormatError
+    from drivers.errors import HotFormatError
+    from drivers.hot import find_sequences
 
+    from .writer import check_complete
+
+    # both directories before any work (the real one may take minutes)
+    roots = (("--real", real_root), ("--sim", sim_root))
+    for name, root in roots:
+        if not Path(root).is_dir():
             raise HotFormatError(f"{name} {root} is not a directory")
+    for name, root in roots:
+        check_complete(root, name)
+        if not find_sequences(root):
+            raise HotFormatError(f"{name} {root} holds no HOT sequences "
+                                 f"(DepthNNN/FrameNNN/pointcloud.npz)")
     cb = (lambda which: (lambda i, n: progress(which, i, n))) if progress else (lambda which: None)
     real = dataset_stats(real_root, cfg, cb("real"))
     sim = dataset_stats(sim_root, cfg, cb("sim"))

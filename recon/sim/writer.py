@@ -18,6 +18,11 @@ import numpy as np
 from drivers.glove_layout import default_layout
 from drivers.hot import write_frame, write_splits
 
+INCOMPLETE = "SIMULATION_INCOMPLETE.txt"
+"""Marker file in the root of a dataset ``recon.sim.generate.generate`` is still writing, or
+was interrupted while writing (removed after the split files): readers refuse a root that
+holds it (``check_complete``)."""
+
 EXTRA_POINTCLOUD_KEYS = {
     "force_raw": "(24,48) uint16 raw ADC counts through the inverse default calibration "
                  "(calibration force = HOT units x 1e3) with ADC noise; realistic sensor: "
@@ -106,3 +111,17 @@ def write_split_files(root: Path, entries: dict[str, list[tuple[str, str]]]) -> 
         for split, name in sorted(items, key=lambda x: x[1]):
             splits[split].append(name)
         write_splits(Path(root) / cid, splits)
+
+
+def check_complete(root: str | Path, option: str = "") -> None:
+    """HotFormatError when ``root`` (a HOT root or a directory in one) is a simulation that never
+    finished: its root holds the ``INCOMPLETE`` marker file (an interrupted or failed ``capture
+    simulate``). ``option`` names the command-line option in the message."""
+    p = Path(root).resolve()
+    for d in (p, *p.parents[:4]):          # a DepthNNN directory is 4 levels below its root
+        if (d / INCOMPLETE).is_file():
+            from drivers.errors import HotFormatError
+
+            raise HotFormatError(f"{option + ' ' if option else ''}{root} is part of an incomplete"
+                                 f" simulation (an interrupted or failed 'capture simulate' left "
+                                 f"{d / INCOMPLETE}): remove {d} and simulate again")
