@@ -55,6 +55,20 @@ UI_REMEDY = {"replace": "Redo replaces it",
 not the command line's flags."""
 
 
+RESUME_REMEDIES = ("resume", "resume_or_restart")
+"""The pipeline's remedies that Resume carries out."""
+
+
+def resumable(result: dict | None) -> bool:
+    """Whether Resume continues a session of the last run (its ``batch_results`` entry, None:
+    not run): the pipeline says so (cancelled, a partial result left by another run, the disk
+    ran short), or it did not finish without saying why (not run, the worker stopped)."""
+    r = result or {}
+    if r.get("remedy"):
+        return r["remedy"] in RESUME_REMEDIES
+    return r.get("status") not in ("done", "up-to-date", "skipped")
+
+
 def ui_reason(summary: dict) -> str:
     """A session summary's reason and remedy (``ReconstructSummary`` fields) in the tab's words."""
     from recon.reconstruct.pipeline import advice
@@ -104,6 +118,7 @@ class ReconView(QtWidgets.QWidget):
         self.batch_results: dict[int, dict] = {}
         self.batch_current: int | None = None
         self.batch_out: str | None = None         # the run's output folder (None: beside)
+        self.batch_cancelled = False              # the run's farewell said it was cancelled
         self._replacing: dict[str, int] = {}      # result path -> inode it had before a redo
         self.nearlive: ProcessJob | None = None
         self.nearlive_frames = 0
@@ -622,6 +637,7 @@ class ReconView(QtWidgets.QWidget):
         self.batch_results = {}
         self.batch_current = None
         self.batch_out = out_dir
+        self.batch_cancelled = False
         if not force:
             self._replacing = {}
         job = ProcessJob(batch_main, (sessions, cfg),
@@ -634,7 +650,7 @@ class ReconView(QtWidgets.QWidget):
         self.progress.setValue(0)
         self.progress.setFormat(f"starting ({len(sessions)} session(s))\u2026")
         self.batch_status.setText("")
-        job.start()
+        job.start_when_ready()           # the GUI thread never waits for the server's preload
         self._update_controls()
         return job
 
@@ -648,7 +664,7 @@ class ReconView(QtWidgets.QWidget):
     def resume_batch(self):
         """Run again, continuing unfinished result files, for the sessions not done yet."""
         todo = [s for k, s in enumerate(self.batch_sessions)
-                if self.batch_results.get(k, {}).get("status") not in ("done", "up-to-date")]
+                if resumable(self.batch_results.get(k))]
         return self.run_batch(todo or self.batch_sessions, resume=True, out_dir=self.batch_out)
 
     def redo_sessions(self) -> list[str]:
@@ -737,7 +753,7 @@ class ReconView(QtWidgets.QWidget):
                     self.batch_results[k] = {"status": "failed", "reason": msg}
                 self.error.emit("Reconstruction", msg)
         elif kind == "finished":
-            pass
+            self.batch_cancelled = bool(p.get("cancelled"))
 
     def _follow(self, session: str, out: str) -> None:
         """Show the session being reconstructed as soon as its result file has its layout
@@ -789,8 +805,10 @@ class ReconView(QtWidgets.QWidget):
             for r in results:
                 counts[r.get("status", "?")] = counts.get(r.get("status", "?"), 0) + 1
             text = ", ".join(f"{v} {k}" for k, v in counts.items())
-            self.progress.setFormat(("cancelled: " if counts.get("cancelled") else "finished: ") + text)
-            if not counts.get("cancelled"):
+            # cancelled before a session began (e.g. while the model loaded): all "not run"
+            cancelled = bool(counts.get("cancelled")) or self.batch_cancelled
+            self.progress.setFormat(("cancelled: " if cancelled else "finished: ") + text)
+            if not cancelled:
                 self.progress.setValue(1000)
             # why a result was left as it was (e.g. "already reconstructed; Redo ...")
             kept = [ui_reason(r) for r in results
@@ -826,7 +844,7 @@ class ReconView(QtWidgets.QWidget):
         job.ended.connect(lambda code: self._nearlive_ended(None))
         self.nearlive = job
         self.latency_label.setText("near-live: starting\u2026")
-        job.start()
+        job.start_when_ready()
         self._update_controls()
         return job
 
@@ -921,7 +939,7 @@ class ReconView(QtWidgets.QWidget):
             w.setEnabled(has)
         running = self.batch is not None and self.batch.running
         self.cancel_button.setEnabled(running and not self.batch.stop_event.is_set())
-        unfinished = any(self.batch_results.get(k, {}).get("status") not in ("done", "up-to-date", "skipped")
+        unfinished = any(resumable(self.batch_results.get(k))
                          for k in range(len(self.batch_sessions)))
         self.resume_button.setEnabled(not running and bool(self.batch_sessions) and unfinished)
         self.redo_button.setEnabled(not running and bool(self.redo_sessions()))

@@ -165,6 +165,27 @@ class ProcessJob(QtCore.QObject):
         self.timer.start()
         return self
 
+    def start_when_ready(self) -> "ProcessJob":
+        """``start()`` once the fork server has preloaded (at once when it has, or without a
+        fork server): ``Process.start()`` waits for that preload (~2 s, torch), which must not
+        fall on the GUI thread. Until then the job is ``running`` (its stop event may be set
+        already: the child then stops at once); not after ``shutdown()``. A start that fails
+        is one ``crashed``."""
+        def go() -> None:
+            if self._done or self.process.pid is not None:
+                return                    # shut down meanwhile (the app closed), or started
+            try:
+                self.start()
+            except Exception as e:        # e.g. the fork server could not start
+                from drivers.errors import first_line
+
+                self._done = True
+                self.timer.stop()
+                self.crashed.emit(f"the {self.name} process could not start: {first_line(e)}")
+
+        when_server_ready(go)
+        return self
+
     @property
     def pid(self) -> int | None:
         return self.process.pid

@@ -84,7 +84,8 @@ class SessionFrames:
         else:
             frame = "camera"
             warnings.append("no camera extrinsics stored: reconstructing in the camera frame "
-                            "(store them with 'capture calibrate extrinsics ... --write')")
+                            "(store them: 'capture calibrate extrinsics ... --write', or the app's "
+                            "Calibration tab, camera -> table extrinsics)")
         self.frame = frame
         # a HOT import stores HOT-unit forces as imported; a recording's are calibrated newtons
         self._force_per_hot = (1.0 if session.glove is not None and session.glove.has_force
