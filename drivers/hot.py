@@ -42,9 +42,20 @@ def load_npz_safe(path: str | Path) -> dict[str, np.ndarray]:
                     continue
     except (OSError, zipfile.BadZipFile, EOFError) as e:
         raise HotFormatError(f"cannot read {path}: {e}") from None
-    except ValueError as e:
-        raise HotFormatError(f"{path} is not an .npz archive: {e}") from None
+    except ValueError:
+        # numpy reads anything that is not a zip or .npy as a pickle, and refuses it
+        raise HotFormatError(f"{path} is not an .npz archive"
+                             + (" (it holds pickled data, which is never loaded)"
+                                if _starts_with(path, b"\x80") else "")) from None
     return out
+
+
+def _starts_with(path, magic: bytes) -> bool:
+    try:
+        with open(path, "rb") as f:
+            return f.read(len(magic)) == magic
+    except OSError:
+        return False
 
 
 @dataclass

@@ -264,3 +264,24 @@ def test_export_adds_its_name_to_an_existing_split_list(tmp_path, text):
     lst2.write_bytes(text.replace("b", "mug03-Sequence002-Depth004").encode())
     export_hot(sess, tmp_path / "out2")
     assert lst2.read_bytes() == b"a\nmug03-Sequence002-Depth004"
+
+
+def test_a_file_that_is_not_an_npz_says_so_and_a_pickle_is_never_loaded(tmp_path):
+    import pickle
+
+    from drivers.errors import HotFormatError
+
+    junk = tmp_path / "pointcloud.npz"
+    junk.write_bytes(b"not an archive")
+    with pytest.raises(HotFormatError, match=r"is not an \.npz archive$"):
+        load_npz_safe(junk)
+    flag = tmp_path / "ran"
+    pickled = tmp_path / "points.npz"
+
+    class Boom:                     # unpickling it would create the flag file
+        def __reduce__(self):
+            return (open, (str(flag), "w"))
+    pickled.write_bytes(pickle.dumps(Boom()))
+    with pytest.raises(HotFormatError, match="pickled data, which is never loaded"):
+        load_npz_safe(pickled)
+    assert not flag.exists()

@@ -70,6 +70,21 @@ def test_cli_same_directory_gives_ratio_one(tiny):
     assert t.returncode == 0 and "| statistic | sim | real | ratio |" in t.stdout
     assert "5/5 within" in t.stdout
     assert "frame" in t.stderr                     # the progress bar
+    assert "no frame with force" not in t.stdout
+
+
+def test_cli_a_simulation_without_force_says_why_its_rows_are_out(tmp_path):
+    """Two frames of approach: the glove never touches, so the force statistics are undefined;
+    the table says so instead of a bare column of nan/OUT."""
+    from recon.sim.generate import SimConfig, generate
+
+    generate(tmp_path / "s", SimConfig(categories=("box",), sequences=1, frames=2, seed=4,
+                                       width=48, height=32, occupancy_points=0, depth=False))
+    t = run_capture("sim-stats", "--real", tmp_path / "s", "--sim", tmp_path / "s",
+                    "--cloud-points", "0", "--quiet", timeout=240)
+    assert t.returncode == 0, t.stderr
+    assert "note: --sim has no frame with force" in t.stdout, t.stdout
+    assert "note: --real has no frame with force" in t.stdout
 
 
 @pytest.mark.parametrize("args, msg", [

@@ -68,4 +68,8 @@ def run(args: argparse.Namespace) -> int:
         n_ok = sum(1 for r in res["rows"] if r["target"] and r["ok"])
         n_t = sum(1 for r in res["rows"] if r["target"])
         print(f"\n* issue 15's table: {n_ok}/{n_t} within +-25 % of the real data")
+        for side in ("real", "sim"):
+            if not res[side].get("frames_with_force"):
+                print(f"note: --{side} has no frame with force: its force statistics are "
+                      f"undefined (shown as nan, counted as outside the band)")
     return 0
