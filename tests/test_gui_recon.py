@@ -45,12 +45,6 @@ def reconstructed(tmp_path_factory, sim_session):
     return sp
 
 
-def _fast_overrides(**kw) -> dict:
-    d = R.fast_config(**kw).to_dict()
-    d.pop("model")
-    return d
-
-
 def _select_all(w, folder):
     w.browser.folder.setText(str(folder))
     w.tabs.setCurrentWidget(w.browser)
@@ -151,7 +145,7 @@ def test_batch_kill_resume_and_cancel(qtbot, window, tmp_path):
     sp = R.points_session(tmp_path / "points.h5", frames=BATCH_FRAMES)
     v = w.recon
     v.model_path = str(R.checkpoint())
-    v.config_overrides = _fast_overrides(chunk=1, ik_iterations=2)
+    v.config_overrides = R.fast_overrides(chunk=1, ik_iterations=2)
     _browse(qtbot, w, tmp_path)
     qtbot.mouseClick(w.browser.reconstruct_button, QtCore.Qt.MouseButton.LeftButton)
     assert w.tabs.currentWidget() is v and v.batch is not None
@@ -202,7 +196,7 @@ def test_nearlive_while_recording(qtbot, window, tmp_path, sim_session):
         norm = (tuple(float(x) for x in a["norm_centre_m"]), float(a["norm_scale_m"]))
     v = w.recon
     v.model_path = str(R.checkpoint())
-    v.config_overrides = _fast_overrides(hot_normalisation=norm, ik_iterations=2)
+    v.config_overrides = R.fast_overrides(hot_normalisation=norm, ik_iterations=2)
     v.nearlive_check.setChecked(True)
     w.devices.set_glove_spec("emulated")
     w.hub.connect_glove("emulated")

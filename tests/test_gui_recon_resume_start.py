@@ -22,18 +22,6 @@ pytestmark = pytest.mark.gui
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _fast_overrides(**kw) -> dict:
-    d = R.fast_config(**kw).to_dict()
-    d.pop("model")
-    return d
-
-
-def _run(qtbot, v, job):
-    assert job is not None
-    qtbot.waitUntil(lambda: not job.running, timeout=60000)
-    return v.batch_results.get(0, {})
-
-
 # ---- 1: Reconstruct right after the app opened ------------------------------------------------
 EARLY_RUN = r"""
 import json, sys, time
@@ -95,14 +83,14 @@ def test_cancel_before_the_first_session_says_cancelled(qtbot, window, tmp_path)
     v = window.recon
     sp = R.points_session(tmp_path / "c.h5", frames=2)
     v.model_path = str(R.checkpoint())
-    v.config_overrides = _fast_overrides()
+    v.config_overrides = R.fast_overrides()
     job = v.run_batch([str(sp)])
     qtbot.mouseClick(v.cancel_button, QtCore.Qt.MouseButton.LeftButton)   # the model loads
-    assert _run(qtbot, v, job) == {}                     # no session began
+    assert R.wait_batch(qtbot, v, job) == {}                     # no session began
     assert v.progress.format() == "cancelled: 1 not run", v.progress.format()  # was "finished"
     assert v.resume_button.isEnabled() and not window.messages
     qtbot.mouseClick(v.resume_button, QtCore.Qt.MouseButton.LeftButton)
-    assert _run(qtbot, v, v.batch)["status"] == "done"
+    assert R.wait_batch(qtbot, v, v.batch)["status"] == "done"
     assert v.progress.format() == "finished: 1 done"
 
 
@@ -126,13 +114,13 @@ def test_resume_is_offered_when_the_message_says_so(qtbot, window, tmp_path):
     s = reconstruct_session(sp, config=R.fast_config(chunk=1), cancel=cancel, model=R.model())
     assert s.status == "cancelled" and s.frames == 2, s
     v.model_path = str(R.checkpoint())
-    v.config_overrides = _fast_overrides(chunk=1)
-    r = _run(qtbot, v, v.run_batch([str(sp)]))
+    v.config_overrides = R.fast_overrides(chunk=1)
+    r = R.wait_batch(qtbot, v, v.run_batch([str(sp)]))
     assert r["status"] == "skipped" and r["remedy"] == "resume_or_restart", r
     assert len(w.messages) == 1 and "Resume continues it" in w.messages[-1].text()
     assert v.resume_button.isEnabled() and v.redo_button.isEnabled()
     qtbot.mouseClick(v.resume_button, QtCore.Qt.MouseButton.LeftButton)
-    r = _run(qtbot, v, v.batch)
+    r = R.wait_batch(qtbot, v, v.batch)
     assert r["status"] == "done" and r["resumed_from"] == 2, r
     with open_reconstruction(result_path(sp)) as res:
         assert res.status == "complete" and list(res.camera_index) == [0, 1, 2, 3]
@@ -140,7 +128,7 @@ def test_resume_is_offered_when_the_message_says_so(qtbot, window, tmp_path):
 
     v.close_data()
     result_path(sp).write_bytes(b"not a result" * 64)
-    r = _run(qtbot, v, v.run_batch([str(sp)]))
+    r = R.wait_batch(qtbot, v, v.run_batch([str(sp)]))
     assert r["status"] == "failed" and r["remedy"] == "replace", r
     assert "Redo replaces it" in w.messages[-1].text()
     assert not v.resume_button.isEnabled() and v.redo_button.isEnabled()

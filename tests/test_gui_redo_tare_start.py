@@ -105,18 +105,6 @@ def test_quit_while_the_server_preloads_and_no_offscreen_noise(tmp_path):
 
 
 # ---- 2: Redo and the output folder -------------------------------------------------------------
-def _fast_overrides(**kw) -> dict:
-    d = R.fast_config(**kw).to_dict()
-    d.pop("model")
-    return d
-
-
-def _run(qtbot, v, job):
-    assert job is not None
-    qtbot.waitUntil(lambda: not job.running, timeout=60000)
-    return v.batch_results.get(0, {})
-
-
 def _no_flags(text: str) -> None:
     assert "--" not in text, text
 
@@ -132,20 +120,20 @@ def test_redo_replaces_the_result_in_the_output_folder(qtbot, window, tmp_path):
     sp = R.points_session(tmp_path / "s.h5", frames=3)
     out = tmp_path / "results"
     v.model_path = str(R.checkpoint())
-    v.config_overrides = _fast_overrides()
+    v.config_overrides = R.fast_overrides()
     v.out_edit.setText(str(out))
     assert not v.redo_button.isEnabled()                 # nothing to redo yet
-    assert _run(qtbot, v, v.run_batch([str(sp)]))["status"] == "done"
+    assert R.wait_batch(qtbot, v, v.run_batch([str(sp)]))["status"] == "done"
     rp = result_path(sp, out)
     assert rp.exists() and not result_path(sp).exists()  # in the output folder, not beside
 
     # again: up to date, the status says how to redo it in the tab's words
-    assert _run(qtbot, v, v.run_batch([str(sp)]))["status"] == "up-to-date"
+    assert R.wait_batch(qtbot, v, v.run_batch([str(sp)]))["status"] == "up-to-date"
     assert "Redo" in v.batch_status.text()
     _no_flags(v.batch_status.text())
     # other settings: skipped, one message in the tab's words
-    v.config_overrides = _fast_overrides(force_opt={"iterations": 5})
-    assert _run(qtbot, v, v.run_batch([str(sp)]))["status"] == "skipped"
+    v.config_overrides = R.fast_overrides(force_opt={"iterations": 5})
+    assert R.wait_batch(qtbot, v, v.run_batch([str(sp)]))["status"] == "skipped"
     assert len(w.messages) == 1
     text = w.messages[-1].text()
     assert "Redo" in text and "output folder" in text, text
@@ -165,7 +153,7 @@ def test_redo_replaces_the_result_in_the_output_folder(qtbot, window, tmp_path):
     redo = [b for b in box.buttons() if b.text() == "Redo"]
     assert len(redo) == 1
     qtbot.mouseClick(redo[0], QtCore.Qt.MouseButton.LeftButton)
-    r = _run(qtbot, v, v.batch)
+    r = R.wait_batch(qtbot, v, v.batch)
     assert r["status"] == "done" and r["resumed_from"] == 0, r
     assert os.stat(rp).st_ino != inode                              # replaced
     with open_reconstruction(rp) as res:
@@ -261,9 +249,9 @@ def test_runs_started_here_read_each_frame_as_often_as_chosen(qtbot, window, tmp
     assert v.run_config(turns=1)["turns"] == 1                # what near-live asks for
     sp = R.points_session(tmp_path / "t.h5", frames=2)
     v.model_path = str(R.checkpoint())
-    over = _fast_overrides()
+    over = R.fast_overrides()
     over.pop("turns")
     v.config_overrides = over
-    assert _run(qtbot, v, v.run_batch([str(sp)]))["status"] == "done"
+    assert R.wait_batch(qtbot, v, v.run_batch([str(sp)]))["status"] == "done"
     with open_reconstruction(result_path(sp)) as res:
         assert res.config["turns"] == 2 and res.frames == 2

@@ -56,6 +56,20 @@ def fast_config(**kw):
     return ReconstructConfig(**base)
 
 
+def fast_overrides(**kw) -> dict:
+    """``fast_config`` as the Reconstruction tab's config overrides (the tab picks the model)."""
+    d = fast_config(**kw).to_dict()
+    d.pop("model")
+    return d
+
+
+def wait_batch(qtbot, view, job, timeout_ms: int = 60000) -> dict:
+    """Wait for a Reconstruction tab's batch ``job`` to end; the first session's summary."""
+    assert job is not None
+    qtbot.waitUntil(lambda: not job.running, timeout=timeout_ms)
+    return view.batch_results.get(0, {})
+
+
 def points_session(path, frames: int = 3, glove: bool = True, seed: int = 0, clouds=None) -> Path:
     """A small finished session written with SessionWriter: camera-frame point clouds (metres,
     ``clouds`` or random ones 0.5 m in front of the camera), no extrinsics, and (``glove``) a
