@@ -138,6 +138,11 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as e:  # one clear line, never a traceback (unless --debug)
         if args.debug:
             raise
+        from capture.interrupts import interrupted
+
+        if interrupted(e):   # Ctrl-C inside a C extension's import comes out as ImportError
+            print("capture: interrupted", file=sys.stderr)
+            return 130
         msg = first_line(e)
         known = _is_user_error(e)
         prefix = "error" if known else f"internal error ({type(e).__name__})"

@@ -156,10 +156,10 @@ def test_browser_ignores_a_stale_listing(qtbot, window, tmp_path, monkeypatch):
     _write_session(slow / "a.h5")
     real = sb.list_sessions
 
-    def listing(folder):
+    def listing(folder, *rest):
         if Path(folder) == slow:
             time.sleep(0.5)                              # the first refresh comes back last
-        return real(folder)
+        return real(folder, *rest)
 
     monkeypatch.setattr(sb, "list_sessions", listing)
     b = window.browser

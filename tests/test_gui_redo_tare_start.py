@@ -126,6 +126,11 @@ def test_redo_replaces_the_result_in_the_output_folder(qtbot, window, tmp_path):
     assert R.wait_batch(qtbot, v, v.run_batch([str(sp)]))["status"] == "done"
     rp = result_path(sp, out)
     assert rp.exists() and not result_path(sp).exists()  # in the output folder, not beside
+    # the Sessions tab's Reconstruction column finds it there too
+    w.browser.folder.setText(str(tmp_path))
+    assert w.browser.refresh().wait(10)
+    qtbot.waitUntil(lambda: [d.get("reconstruction") for d in w.browser.summaries]
+                    == ["complete (3)"], timeout=5000)
 
     # again: up to date, the status says how to redo it in the tab's words
     assert R.wait_batch(qtbot, v, v.run_batch([str(sp)]))["status"] == "up-to-date"

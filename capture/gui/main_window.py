@@ -88,6 +88,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.recording.error.connect(self.show_error)
         self.recording.stopped.connect(lambda path: self.browser.refresh())
         self.browser.active_paths = self._files_being_written
+        self.browser.results_dir = self.recon.output_folder
         # Near-live follows the file being written (the recorder's .partial, SWMR).
         self.recording.started.connect(self._recording_started)
         self.recording.stopped.connect(lambda path: self.recon.nearlive_stop())

@@ -32,9 +32,10 @@ INTERRUPTED = "interrupted (repair with 'capture validate --repair')"
 """State shown for a ``.partial`` left "recording" by a recorder that was killed."""
 
 
-def list_sessions(folder: str | Path) -> list[dict]:
+def list_sessions(folder: str | Path, results_dir: str | Path | None = None) -> list[dict]:
     """Summary of each session file in ``folder`` (newest first). Unreadable files are listed
-    with an ``error`` entry instead of a summary."""
+    with an ``error`` entry instead of a summary. ``results_dir``: where the Reconstruction tab
+    writes its results (``reconstruction_state``)."""
     folder = Path(folder)
     if not folder.is_dir():
         return []
@@ -48,7 +49,7 @@ def list_sessions(folder: str | Path) -> list[dict]:
                 d = s.summary()
         except Exception as e:
             d = {"path": str(p), "error": first_line(e)}
-        d["reconstruction"] = reconstruction_state(p)
+        d["reconstruction"] = reconstruction_state(p, results_dir)
         out.append(d)
     return out
 
@@ -57,12 +58,15 @@ RECON_SUFFIXES = (".recon.h5", ".recon.h5.tmp")
 """Reconstruction results (sessions.reconstruction) beside the sessions: not sessions."""
 
 
-def reconstruction_state(session_path: str | Path) -> str:
-    """"-" (none), "complete (N)", "partial (N)" or "unreadable" for ``S.recon.h5`` beside a
-    session."""
+def reconstruction_state(session_path: str | Path, results_dir: str | Path | None = None) -> str:
+    """"-" (none), "complete (N)", "partial (N)" or "unreadable" for a session's ``S.recon.h5``:
+    the one in ``results_dir`` when there is one there (the Reconstruction tab's output folder),
+    else the one beside the session (as the tab's Open finds them)."""
     from sessions.reconstruction import open_reconstruction, result_path
 
-    rp = result_path(session_path)
+    rp = result_path(session_path, results_dir) if results_dir else None
+    if rp is None or not rp.exists():
+        rp = result_path(session_path)
     if not rp.exists():
         return "-"
     try:
@@ -474,6 +478,9 @@ class SessionBrowser(QtWidgets.QWidget):
         self.active_paths = lambda: ()
         """Callable: the session files this app is writing now (their State stays
         "recording"); the main window points it at the recorder."""
+        self.results_dir = lambda: None
+        """Callable: the folder reconstructions are written to (None: beside the sessions);
+        the main window points it at the Reconstruction tab's output folder."""
 
     def _browse(self) -> None:
         d = QtWidgets.QFileDialog.getExistingDirectory(self, "Session folder", self.folder.text())
@@ -497,7 +504,11 @@ class SessionBrowser(QtWidgets.QWidget):
 
         # (the result carries its tag: the slot stays a method of this widget, so it runs in
         # the GUI thread)
-        self._task = run_in_background(lambda task: (gen, folder, list_sessions(folder)),
+        try:
+            results = self.results_dir()
+        except Exception:
+            results = None
+        self._task = run_in_background(lambda task: (gen, folder, list_sessions(folder, results)),
                                        self._listed, self._list_failed, name="list-sessions")
         return self._task
 
