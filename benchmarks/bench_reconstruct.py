@@ -24,6 +24,7 @@ import os
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -82,8 +83,7 @@ def main(argv=None) -> int:
         model = load_model(mp, cfg)
         print(f"model load: {time.perf_counter() - t:.2f} s")
         # warm-up (first-call costs: lazy imports, allocator, caches)
-        reconstruct_session(sessions[0], tmp / "warm", ReconstructConfig(model=mp, threads=1,
-                            turns=a.turns, frames=(0, 3)), model=model)
+        reconstruct_session(sessions[0], tmp / "warm", replace(cfg, frames=(0, 3)), model=model)
         t = time.perf_counter()
         s = reconstruct_session(sessions[0], tmp / "local", cfg, model=model)
         wall = time.perf_counter() - t

@@ -66,6 +66,14 @@ def integer(*, min: int | None = None, max: int | None = None, unit: str = "") -
     return parse
 
 
+def add_threads_argument(p: argparse.ArgumentParser,
+                         help: str = "torch threads (default: torch's own)") -> None:
+    """``--threads N``: torch's thread count, 1 .. ``recon.net.config.MAX_THREADS``."""
+    from recon.net.config import MAX_THREADS
+
+    p.add_argument("--threads", type=integer(min=1, max=MAX_THREADS), default=None, help=help)
+
+
 class OneLineParser(argparse.ArgumentParser):
     """An ArgumentParser whose usage errors are one line on stderr (exit code 2), pointing at
     ``--help`` instead of printing the whole usage block."""

@@ -488,7 +488,7 @@ class GloveDevice(StreamDevice[GloveFrame]):
                 raise
             if data:
                 self._ingest(data, time.monotonic_ns())
-            elif self.decoder.buffered >= FRAME_BYTES:
+            else:
                 # a read timed out: the line is quiet, so a frame held back until the next bytes
                 # show it is not cut short (one ending in 0xFF, as its checksum's high byte is
                 # 0xF0-0xFF: a third of the virtual glove's frames) has no overlapping frame

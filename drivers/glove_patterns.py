@@ -14,7 +14,7 @@ import numpy as np
 
 from .glove_convert import GloveCalibration, voltage_to_raw
 from .glove_layout import GloveLayout
-from .glove_spec import COLS, ROWS, V_FULL_SCALE
+from .glove_spec import V_FULL_SCALE
 from .hot import FORCE_UNITS_PER_HOT
 
 Pattern = Callable[[float], np.ndarray]
@@ -86,15 +86,11 @@ def load_to_raw(u: np.ndarray, layout: GloveLayout, calib: GloveCalibration,
     The taxel's force is u * ``peak_force`` (calibration force units, N); the raw counts are
     those that ``calib.force`` decodes back to it (tare included), plus Gaussian sensor noise of
     ``noise_counts`` counts (std) before ADC quantisation."""
-    force = np.zeros((ROWS, COLS))
-    force.reshape(-1)[layout.flat_index] = np.clip(np.asarray(u, np.float64), 0.0, 1.0) * peak_force
-    v = calib.voltage_from_force(force).reshape(-1)[layout.flat_index]
-    raw_t = v * (4095 / V_FULL_SCALE)
+    force = layout.scatter(np.clip(np.asarray(u, np.float64), 0.0, 1.0) * peak_force)
+    raw_t = layout.gather(calib.voltage_from_force(force)) * (4095 / V_FULL_SCALE)
     if rng is not None and noise_counts > 0:
         raw_t = raw_t + rng.normal(0.0, noise_counts, raw_t.shape)
-    frame = np.zeros((ROWS, COLS), dtype=np.uint16)
-    frame.reshape(-1)[layout.flat_index] = voltage_to_raw(raw_t * (V_FULL_SCALE / 4095))
-    return frame
+    return layout.scatter(voltage_to_raw(raw_t * (V_FULL_SCALE / 4095)))
 
 
 def stamp(frame: np.ndarray, index: int) -> np.ndarray:

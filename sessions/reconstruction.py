@@ -108,6 +108,16 @@ def result_path(session_path: str | Path, out_dir: str | Path | None = None) -> 
     return (Path(out_dir) if out_dir is not None else p.parent) / name
 
 
+def find_result(session_path: str | Path, out_dir: str | Path | None = None) -> Path:
+    """Where a session's result is looked for: in ``out_dir`` when one is there, else beside
+    the session (the path returned need not exist)."""
+    if out_dir:
+        rp = result_path(session_path, out_dir)
+        if rp.exists():
+            return rp
+    return result_path(session_path)
+
+
 # ---- session identity -------------------------------------------------------------------------
 def source_identity(session) -> dict:
     """The identity of an open ``sessions.reader.Session``: path, size, creation time, format

@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 from dataclasses import replace
 
-from capture.args import integer, missing_dir, number
+from capture.args import add_threads_argument, integer, missing_dir, number
 from drivers.errors import first_line
 
 NAME = "eval"
@@ -65,7 +65,7 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="use only the first N sequences")
     p.add_argument("--max-frames", type=integer(min=1), default=None, metavar="N",
                    help="use only the first N frames of each sequence")
-    p.add_argument("--threads", type=integer(min=1, max=1024), default=None, help="torch threads")
+    add_threads_argument(p, "torch threads")
     p.add_argument("--json", action="store_true", help="emit one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 

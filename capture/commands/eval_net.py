@@ -7,7 +7,7 @@ import math
 import sys
 
 from capture import jsonout
-from capture.args import missing_dir
+from capture.args import add_threads_argument, missing_dir
 from drivers.errors import first_line
 from capture.commands.reconstruct import add_turns_argument
 from recon.net.orientation import ORIENTATION_MODES
@@ -81,7 +81,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="turn each sequence so that a random axis is up (seeded) and withhold "
                         "its extrinsics: the accuracy when the vertical is unknown")
     add_turns_argument(p)
-    p.add_argument("--threads", type=integer(min=1), default=None, help="torch threads")
+    add_threads_argument(p, "torch threads")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from capture.args import integer, missing_dir
+from capture.args import add_threads_argument, integer, missing_dir
 from capture.commands.reconstruct import add_pipeline_arguments, pipeline_settings
 
 
@@ -26,7 +26,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--chunk", type=integer(min=1),
                    help="frames refined per batch (default: ReconstructConfig's)")
     add_pipeline_arguments(p)
-    p.add_argument("--threads", type=integer(min=1), help="torch threads (default: torch's own)")
+    add_threads_argument(p)
     p.add_argument("--iou-samples", type=integer(min=100_000), default=100_000, metavar="N",
                    help="points sampled for each object IoU (default and minimum 100000)")
     p.add_argument("--per-sequence", action="store_true",

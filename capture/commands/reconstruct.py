@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from capture.args import integer, number
+from capture.args import add_threads_argument, integer, number
 from recon.net.orientation import MAX_TURNS, ORIENTATION_MODES
 
 NAME = "reconstruct"
@@ -91,7 +91,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "ReconstructConfig's, docs/reconstruction-format.md)")
     p.add_argument("--max-skew-ms", type=number(min=0, min_open=True), default=50.0,
                    help="camera-glove pairing tolerance (default 50 ms)")
-    p.add_argument("--threads", type=integer(min=1), help="torch threads in this process")
+    add_threads_argument(p, "torch threads in this process")
     p.add_argument("--json", action="store_true", help="print the summaries as one JSON list")
 
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from capture.args import integer, number
+from capture.args import add_threads_argument, integer, number
 
 NAME = "train"
 HELP = "train the visual-tactile tracking net (recon.net) on HOT-layout data"
@@ -56,8 +56,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "paper's objective; docs/network.md)")
     p.add_argument("--max-sequences", type=integer(min=1), default=None,
                    help="use at most this many sequences per split")
-    p.add_argument("--threads", type=integer(min=1, max=1024), default=None,
-                   help="torch threads (default: torch's, one per core)")
+    add_threads_argument(p, "torch threads (default: torch's, one per core)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 

@@ -64,10 +64,11 @@ class ResultData:
 
     # ---- opening ---------------------------------------------------------------------------
     @classmethod
-    def open(cls, path: str | Path) -> "ResultData":
-        """A session file or a result file (see the module doc). FileNotFoundError (one line)
-        when the session has not been reconstructed yet."""
-        from sessions.reconstruction import SUFFIX, open_reconstruction, result_path
+    def open(cls, path: str | Path, out_dir: str | Path | None = None) -> "ResultData":
+        """A session file or a result file (see the module doc); a session's result is looked
+        for in ``out_dir`` first (``sessions.reconstruction.find_result``). FileNotFoundError
+        (one line) when the session has not been reconstructed yet."""
+        from sessions.reconstruction import SUFFIX, find_result, open_reconstruction
 
         p = Path(path)
         if not p.exists():
@@ -82,7 +83,7 @@ class ResultData:
             if not src.exists():
                 raise FileNotFoundError(f"{p.name}: its session {src} is not there any more")
             return cls(src, p)
-        rp = result_path(p)
+        rp = find_result(p, out_dir)
         if not rp.exists():
             raise FileNotFoundError(f"{p.name} has no reconstruction yet ({rp.name}): use "
                                     f"Reconstruct in the Sessions tab or `capture reconstruct`")

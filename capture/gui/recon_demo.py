@@ -102,7 +102,7 @@ def start_recon_demo(win, model: str | None, on_error=None):
         import shiboken6
 
         if shiboken6.isValid(win) and win.isVisible():   # not once the window has closed
-            job.start()
+            job.start_when_ready()       # the server is ready: starts now (a failure: crashed)
 
     # started once the fork server has preloaded (in the background), not on the GUI thread
     when_server_ready(start)

@@ -81,8 +81,7 @@ _WARM = {"task": None}
 
 def warm_up() -> None:
     """Import the reconstruction modules (torch among them) in a background thread once, so
-    that no later call on the GUI thread pays for it."""
-    start_server()
+    that no later call on the GUI thread pays for it (the tab started the fork server)."""
     if _WARM["task"] is None:
         def work(task):
             import importlib
@@ -348,12 +347,7 @@ class ReconView(QtWidgets.QWidget):
         out = self.output_folder()
 
         def work(task):
-            from sessions.reconstruction import SUFFIX, result_path
-
-            rp = result_path(path, out) if out else None
-            if rp is not None and not str(path).endswith(SUFFIX) and rp.exists():
-                return ResultData(Path(path), rp)     # a session's result in the output folder
-            return ResultData.open(path)
+            return ResultData.open(path, out)      # a session's result: the output folder first
 
         def done(data: ResultData) -> None:
             self.set_data(data)

@@ -62,11 +62,9 @@ def reconstruction_state(session_path: str | Path, results_dir: str | Path | Non
     """"-" (none), "complete (N)", "partial (N)" or "unreadable" for a session's ``S.recon.h5``:
     the one in ``results_dir`` when there is one there (the Reconstruction tab's output folder),
     else the one beside the session (as the tab's Open finds them)."""
-    from sessions.reconstruction import open_reconstruction, result_path
+    from sessions.reconstruction import find_result, open_reconstruction
 
-    rp = result_path(session_path, results_dir) if results_dir else None
-    if rp is None or not rp.exists():
-        rp = result_path(session_path)
+    rp = find_result(session_path, results_dir)
     if not rp.exists():
         return "-"
     try:

@@ -9,6 +9,9 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields, replace
 
 PLANES = ("triplane", "volume")
+MAX_THREADS = 1024
+"""Most torch threads a run may ask for (``--threads``): far above any CPU's cores; torch
+crashes (SIGSEGV) when asked for ~100000."""
 TRAINING_ONLY = ("loss", "loss_unit", "vote_radius", "hand_lr_scale", "lr", "batch_size")
 """NetConfig fields that only shape training (the weights' meaning is the same under any)."""
 

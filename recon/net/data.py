@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from drivers.errors import HotFormatError
-from drivers.hot import HotSequence, find_sequences
+from drivers.hot import HotSequence, find_sequences, read_split
 
 from .config import NetConfig
 
@@ -51,7 +51,7 @@ def split_names(root, split: str) -> set[str]:
         raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
     names: set[str] = set()
     for lst in sorted(Path(root).glob(f"*/{split}.lst")):
-        names.update(x.strip() for x in lst.read_text().splitlines() if x.strip())
+        names.update(read_split(lst))
     return names
 
 
@@ -132,14 +132,9 @@ class _Bank:
 def _has_depth(seq_dir: Path) -> bool:
     """False when ``seq_dir`` (DepthNNN) is a simulation written without depth (its
     ``sim.json`` says so); True otherwise (real data: its clouds are checked when read)."""
-    import json
+    from recon.sim.writer import read_sim_meta
 
-    meta = Path(seq_dir).parent / "sim.json"
-    try:
-        doc = json.loads(meta.read_text())
-    except (OSError, ValueError):
-        return True
-    return (doc.get("config") or {}).get("depth", True) is not False
+    return (read_sim_meta(seq_dir).get("config") or {}).get("depth", True) is not False
 
 
 def as_roots(root) -> list:

@@ -144,12 +144,15 @@ class Tracker:
         after ``reset``; a resumed run calls it on the sequence's first frame so that it reads
         the rest as the uninterrupted run did). Returns the axis; the previous-frame features
         are left as they were."""
-        prev, pose = self._prev, self._pose
+        prev, pose, turns = self._prev, self._pose, self.turns
         self._frame = None
         self._prev = None
         self._pose = None
-        self.step(points, forces)
-        self._prev, self._pose = prev, pose
+        self.turns = 1                  # the axis does not depend on the turns: read once
+        try:
+            self.step(points, forces)
+        finally:
+            self._prev, self._pose, self.turns = prev, pose, turns
         return self.up_axis
 
     def set_warm_start(self, pose, trans) -> None:
@@ -167,26 +170,19 @@ class Tracker:
         xs = sample_points(points, self.cfg.n_points, self.cfg.sample_pool)
         sample_s = time.perf_counter() - t0
         f = None if forces is None else torch.as_tensor(np.asarray(forces, np.float32))[None]
-        orient_ms = None
+        orient_ms, pred, passes = None, None, []
         if self._frame is None:
             pivot = xs.astype(np.float64).mean(0)
-            if self.orientation == "search":
-                pred, p = self._search(xs, f, pivot, sample_s)
+            if self.orientation == "search":     # turns > 1 decode their combined pass below
+                pred, p = self._search(xs, f, pivot, sample_s, final=self.turns == 1)
                 orient_ms = 1e3 * (time.perf_counter() - t0) - pred.timings["total"]
+                passes, self._frame = [p], p.frame
             else:
-                p = self._infer(xs, sample_s, f, ("+z", O.UP_CANDIDATES["+z"], pivot),
-                                with_object=self.turns == 1)
-                pred = None
-            self._frame = p.frame
-            passes = [p] + [self._infer(*self._resample(points, k), f, self._turn(k),
-                                        with_object=False)
-                            for k in range(1, self.turns)]
-        else:
-            passes = [self._infer(*((xs, sample_s) if k == 0 else self._resample(points, k)), f,
-                                  self._turn(k), prev=None if self._prev is None else self._prev[k],
-                                  with_object=self.turns == 1)
-                      for k in range(self.turns)]
-            pred = None
+                self._frame = ("+z", O.UP_CANDIDATES["+z"], pivot)
+        prev = self._prev or [None] * self.turns
+        passes += [self._infer(*((xs, sample_s) if k == 0 else self._resample(points, k)), f,
+                               self._turn(k), prev=prev[k], with_object=self.turns == 1)
+                   for k in range(len(passes), self.turns)]
         if self.turns > 1:
             pred = self._decode(self._combine(passes), f, self.ik_iterations)[0]
         elif pred is None:
@@ -214,11 +210,11 @@ class Tracker:
         name, R, pivot = self._frame
         return (name, R if k == 0 else turned(R, k, self.turns), pivot)
 
-    def _search(self, xs, f, pivot, sample_s: float):
+    def _search(self, xs, f, pivot, sample_s: float, final: bool = True):
         """The up-axis search on a sequence's first frame: the net read with each candidate
         axis as up, its votes solved with ``orientation.SEARCH_IK_ITERATIONS`` of IK and scored
-        (``orientation.fit_score``); the best pass's hand is then solved with the tracker's own
-        IK. Returns (FramePrediction, the chosen _Pass)."""
+        (``orientation.fit_score``); with ``final``, the best pass's hand is then solved with
+        the tracker's own IK. Returns (FramePrediction, the chosen _Pass)."""
         from . import orientation as O
         ref = O.score_subset(xs)
         best = None
@@ -229,7 +225,7 @@ class Tracker:
             if best is None or sc < best[0]:
                 best = (sc, p, pred)
         _, p, pred = best
-        if self.ik_iterations != O.SEARCH_IK_ITERATIONS:
+        if final and self.ik_iterations != O.SEARCH_IK_ITERATIONS:
             pred = self._decode(p, f, self.ik_iterations, surfaces=True)[0]
         return pred, p
 
@@ -243,7 +239,7 @@ class Tracker:
         sequence's first frame, matched against itself); ``with_object``: decode the object's
         SDF (test-time turns decode it once, from every turn, in ``_combine``)."""
         from . import orientation as O
-        name, R, pivot = frame
+        _, R, pivot = frame
         rotated = _rotated(R)
         t = {"sample": sample_s}
         last = time.perf_counter()

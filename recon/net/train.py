@@ -29,13 +29,10 @@ import torch
 from drivers.errors import HotFormatError
 
 from .checkpoint import load_checkpoint, save_checkpoint
-from .config import NetConfig
+from .config import MAX_THREADS, NetConfig
 from .data import Augment, HotPairs, SampleConfig, as_roots, collate, split_sequences
 from .model import TrackingNet, losses
 
-MAX_THREADS = 1024
-"""Most torch threads (``--threads``): far above any CPU's cores; torch crashes (SIGSEGV) when
-asked for ~100000."""
 LOG_FIELDS = ("epoch", "seconds", "loss", "flow", "sdf", "hand", "contact", "classifier", "vote",
               "val_kp_mm", "val_sdf_mm", "val_iou_pct", "val_cd_mm", "val_mpjpe_mm")
 

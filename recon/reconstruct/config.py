@@ -6,6 +6,12 @@ from dataclasses import asdict, dataclass, field, fields
 
 REFINE_MODES = ("tactile", "fixed", "off")
 
+
+def refine_that_runs(requested: str, has_glove: bool) -> str:
+    """The refinement a run performs: the requested mode, except that a session without a glove
+    stream has no forces for ``tactile`` and runs ``fixed``."""
+    return requested if has_glove or requested == "off" else "fixed"
+
 PIPELINE_FORCE_OPT = {"w_o": 0.1}
 """The reconstruction's own overrides of ForceOptConfig's defaults (which were tuned for the
 realistic protocol's start, docs/force-optimisation.md): here the optimisation starts from the

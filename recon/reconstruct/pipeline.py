@@ -27,7 +27,7 @@ from sessions.reconstruction import (ENERGIES, FrameRecord, HandFrame, Reconstru
                                      identity_mismatch, open_reconstruction, result_path,
                                      source_identity)
 
-from .config import ReconstructConfig
+from .config import ReconstructConfig, refine_that_runs
 from .frames import SessionFrames
 
 log = logging.getLogger(__name__)
@@ -210,10 +210,7 @@ class Reconstructor:
         """Start a new sequence (no flow from the previous frame, no carried correction).
         ``up_known``: the frames' +z is up (a world frame from extrinsics; ``FramePlan
         .up_known``), which decides what ``ReconstructConfig.orientation='auto'`` does."""
-        from recon.net.orientation import resolve
-        self.model.tracker.orientation = resolve(self.config.orientation, up_known)
-        self.model.tracker.turns = self.config.turns      # a shared model follows each run's config
-        self.model.tracker.reset()
+        start_tracker(self.model.tracker, self.config, up_known)
         for r in self._refiners.values():
             r.reset()
 
@@ -228,7 +225,7 @@ class Reconstructor:
         extrinsics), ``forces`` (24, 48) in HOT units (``SessionFrames.forces``) or None (no
         glove: the contact classifier and ``fixed`` refinement)."""
         pred = self.model.tracker.step(points_world, forces)
-        mode = self.config.refine if forces is not None or self.config.refine == "off" else "fixed"
+        mode = refine_that_runs(self.config.refine, forces is not None)
         pose, trans, fit_ms = fit_chunk(self.model, [pred], [points_world], self.config)
         diag, ms = None, np.array([fit_ms])
         if len(pred.mesh_faces):
@@ -238,6 +235,18 @@ class Reconstructor:
             ms = ms + res.ms_per_frame
         tf = None if forces is None else self.layout.gather(np.asarray(forces, np.float64)[None])[0]
         return _assemble(self.model, [pred], pose, trans, diag, ms, [tf])[0]
+
+
+def start_tracker(tracker, cfg: ReconstructConfig, up_known: bool) -> None:
+    """Set the tracker up for a new sequence of a run of ``cfg``: its orientation
+    (``ReconstructConfig.orientation``; ``up_known``: the frames' +z is up, ``FramePlan
+    .up_known``), its test-time turns (a model shared between runs follows each config), and a
+    reset."""
+    from recon.net.orientation import resolve
+
+    tracker.orientation = resolve(cfg.orientation, up_known)
+    tracker.turns = cfg.turns
+    tracker.reset()
 
 
 # ---- a whole session -------------------------------------------------------------------------
@@ -409,7 +418,7 @@ def _run(s, out_path: Path, cfg: ReconstructConfig, resume: bool, force: bool, p
     if cfg.threads:
         import torch
         torch.set_num_threads(int(cfg.threads))
-    mode = cfg.refine if plan.has_glove or cfg.refine == "off" else "fixed"
+    mode = refine_that_runs(cfg.refine, plan.has_glove)
     if what == "resume":
         w = ReconstructionWriter.resume(out_path)
         summ.resumed_from = w.frames
@@ -434,10 +443,7 @@ DISK_FIRST_CHUNK_BYTES = 8 << 20
 def _track(frames: SessionFrames, plan, w: ReconstructionWriter, model: Model,
            cfg: ReconstructConfig, mode: str, progress, cancel, summ, t_start) -> ReconstructSummary:
     tracker = model.tracker
-    from recon.net.orientation import resolve
-    tracker.orientation = resolve(cfg.orientation, plan.up_known)
-    tracker.turns = cfg.turns                 # a model shared between runs follows each config
-    tracker.reset()
+    start_tracker(tracker, cfg, plan.up_known)
     start = w.frames
     if start and tracker.orientation == "search":
         # the up axis is chosen on the first frame, as the interrupted run chose it

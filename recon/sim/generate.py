@@ -409,7 +409,6 @@ def _generate_parallel(out: Path, cfg: SimConfig, todo: list[Job], workers: int,
             if progress:
                 progress(r)
     except BaseException:
-        restore()
         # stop now: nothing queued starts, the running sequences are abandoned (the
         # INCOMPLETE marker stays); shutdown alone would finish every queued sequence first
         for fu in futs:

@@ -100,16 +100,9 @@ def _frame_geometry(pc: dict, pt: dict, model, use_stored: bool):
 
 
 def _uses_varied_shape(seq_dir: Path) -> bool:
-    meta = seq_dir.parent / "sim.json"
-    if not meta.exists():
-        return False
-    import json
+    from .writer import read_sim_meta
 
-    try:
-        doc = json.loads(meta.read_text())
-    except (OSError, ValueError):
-        return False
-    return any(abs(float(b)) > 0 for b in doc.get("hand_betas") or [])
+    return any(abs(float(b)) > 0 for b in read_sim_meta(seq_dir).get("hand_betas") or [])
 
 
 def collect(root: str | Path, cfg: StatsConfig = StatsConfig(), progress=None) -> dict:

@@ -113,6 +113,16 @@ def write_split_files(root: Path, entries: dict[str, list[tuple[str, str]]]) -> 
         write_splits(Path(root) / cid, splits)
 
 
+def read_sim_meta(seq_dir: str | Path) -> dict:
+    """The ``sim.json`` of the simulated sequence a ``DepthNNN`` directory belongs to ({} for
+    data that is not simulated, or a file that cannot be read)."""
+    meta = Path(seq_dir).parent / "sim.json"
+    try:
+        return json.loads(meta.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
 def check_complete(root: str | Path, option: str = "") -> None:
     """HotFormatError when ``root`` (a HOT root or a directory in one) is a simulation that never
     finished: its root holds the ``INCOMPLETE`` marker file (an interrupted or failed ``capture
