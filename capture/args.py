@@ -74,6 +74,17 @@ def add_threads_argument(p: argparse.ArgumentParser,
     p.add_argument("--threads", type=integer(min=1, max=MAX_THREADS), default=None, help=help)
 
 
+def add_turns_argument(p: argparse.ArgumentParser) -> None:
+    """``--turns N``: the network's test-time turns (``recon.net.Tracker``), 1 ..
+    ``recon.net.orientation.MAX_TURNS``."""
+    from recon.net.orientation import MAX_TURNS
+
+    p.add_argument("--turns", type=integer(min=1, max=MAX_TURNS), default=1, metavar="N",
+                   help="read each frame N times, turned about the vertical, and average: "
+                        "more accurate, about N times the network's time (default 1; "
+                        "docs/network.md, 'Test-time turns')")
+
+
 class OneLineParser(argparse.ArgumentParser):
     """An ArgumentParser whose usage errors are one line on stderr (exit code 2), pointing at
     ``--help`` instead of printing the whole usage block."""

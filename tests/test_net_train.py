@@ -89,6 +89,11 @@ def test_fine_tune_from_a_checkpoint_at_a_scaled_rate(sim, tmp_path):
     v = train(TrainConfig(str(sim), str(tmp_path / "vote"), voting, epochs=3, seed=1, init=ck, **FAST))
     assert v.history[-1]["vote"] > 0
     assert load_checkpoint(v.checkpoint)[0].cfg.loss.vote == 0.5
+    # and the inference-only ones (the IK's iterations: a checkpoint saved under the earlier
+    # default of 5 fine-tunes under today's)
+    ik = replace(tiny, ik_iterations=tiny.ik_iterations + 3).to_dict()
+    k = train(TrainConfig(str(sim), str(tmp_path / "ik"), ik, epochs=3, seed=1, init=ck, **FAST))
+    assert load_checkpoint(k.checkpoint)[0].cfg.ik_iterations == tiny.ik_iterations + 3
     wider = replace(tiny, feat_dim=2 * tiny.feat_dim).to_dict()
     with pytest.raises(ValueError, match="differs from --config"):
         train(TrainConfig(str(sim), str(tmp_path / "wide"), wider, epochs=3, seed=1, init=ck, **FAST))

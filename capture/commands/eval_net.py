@@ -7,9 +7,8 @@ import math
 import sys
 
 from capture import jsonout
-from capture.args import add_threads_argument, missing_dir
+from capture.args import add_threads_argument, add_turns_argument, missing_dir
 from drivers.errors import first_line
-from capture.commands.reconstruct import add_turns_argument
 from recon.net.orientation import ORIENTATION_MODES
 
 DESCRIPTION = """\

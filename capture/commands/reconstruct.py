@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import argparse
 
-from capture.args import add_threads_argument, integer, number
-from recon.net.orientation import MAX_TURNS, ORIENTATION_MODES
+from capture.args import add_threads_argument, add_turns_argument, integer, number
+from recon.net.orientation import ORIENTATION_MODES
 
 NAME = "reconstruct"
 HELP = "reconstruct hand and object from sessions (network + force-aware refinement) into S.recon.h5"
@@ -54,14 +54,6 @@ def add_pipeline_arguments(p: argparse.ArgumentParser) -> None:
                         "frame from extrinsics, else searched on the first frame; fixed = +z; "
                         "search = always searched")
     add_turns_argument(p)
-
-
-def add_turns_argument(p: argparse.ArgumentParser) -> None:
-    """``--turns N``: the network's test-time turns (``recon.net.Tracker``)."""
-    p.add_argument("--turns", type=integer(min=1, max=MAX_TURNS), default=1, metavar="N",
-                   help="read each frame N times, turned about the vertical, and average: "
-                        "more accurate, about N times the network's time (default 1; "
-                        "docs/network.md, 'Test-time turns')")
 
 
 def pipeline_settings(args) -> dict:

@@ -14,6 +14,9 @@ MAX_THREADS = 1024
 crashes (SIGSEGV) when asked for ~100000."""
 TRAINING_ONLY = ("loss", "loss_unit", "vote_radius", "hand_lr_scale", "lr", "batch_size")
 """NetConfig fields that only shape training (the weights' meaning is the same under any)."""
+INFERENCE_ONLY = ("ik_iterations",)
+"""NetConfig fields that only shape inference after the network (the IK's iterations): a
+checkpoint trained under one value is the same network under any other."""
 
 
 @dataclass
@@ -174,10 +177,12 @@ class NetConfig:
         return self
 
     def same_model(self, other: "NetConfig") -> bool:
-        """The same network (every field but the training-only ones, ``TRAINING_ONLY``): a
-        checkpoint of one can be trained on under the other."""
+        """The same network (every field but the training-only and inference-only ones,
+        ``TRAINING_ONLY``, ``INFERENCE_ONLY``): a checkpoint of one can be trained on under the
+        other."""
         a, b = self.to_dict(), other.to_dict()
-        return all(a[k] == b[k] for k in a if k not in TRAINING_ONLY)
+        free = TRAINING_ONLY + INFERENCE_ONLY
+        return all(a[k] == b[k] for k in a if k not in free)
 
     # presets -------------------------------------------------------------------------------
     @classmethod
