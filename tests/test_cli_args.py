@@ -58,3 +58,37 @@ def test_the_cli_uses_the_one_line_parser_for_every_subcommand():
     proc = run_capture("calibrate", "tare", "--no-such-option")
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(lines) == 1 and "--no-such-option" in lines[0], proc.stderr
+
+
+def _parsers(p: argparse.ArgumentParser, name: str = "capture"):
+    yield name, p
+    for a in p._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for sub, sp in a.choices.items():
+                yield from _parsers(sp, f"{name} {sub}")
+
+
+def test_no_command_takes_a_bare_float_or_int():
+    """argparse's float() takes nan and inf (and a later 'must be > 0' check lets nan through:
+    'replay --seconds nan' replayed the whole session), so every numeric option of every
+    command uses the checked types."""
+    from capture.cli import build_parser
+    bare = [f"{name} {'/'.join(a.option_strings) or a.dest}"
+            for name, p in _parsers(build_parser()) for a in p._actions
+            if a.type in (float, int)]
+    assert not bare, bare
+
+
+@pytest.mark.parametrize("argv", [
+    ["replay", "x.h5", "--seconds", "nan"],
+    ["replay", "x.h5", "--speed", "inf"],
+    ["export", "x.h5", "--hot", "out", "--max-skew-ms", "nan"],
+    ["import-hot", "dir", "--out", "x.h5", "--fps", "0"],
+    ["demo", "--duration", "inf"],
+    ["demo", "--reconstruct-frames", "-1"],
+])
+def test_bad_numbers_are_refused_before_anything_runs(argv, tmp_path):
+    proc = run_capture(*argv, cwd=tmp_path)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and "expected a" in lines[0], proc.stderr
+    assert not any(tmp_path.iterdir())          # nothing written (the demo records nothing)

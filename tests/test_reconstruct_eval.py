@@ -54,3 +54,19 @@ def test_eval_reconstruct_prints_each_sequence_on_request(tiny_box_sim, capsys):
     assert names[:2] == ["all", "box"] and len(names) == 4
     assert all("-Sequence" in n for n in names[2:])
     assert sum(ln.startswith("[") for ln in plain.splitlines()) == 2
+
+
+def test_eval_reconstruct_progress_counts_frames_of_every_run(tiny_box_sim):
+    """The bar's ETA needs a total: frames done and to do over both runs (tactile, fixed) of
+    every sequence, after every reconstructed frame."""
+    from recon.reconstruct import ReconstructConfig
+    from recon.reconstruct.evaluate import evaluate
+    calls = []
+    res = evaluate(tiny_box_sim, ReconstructConfig(model=str(R.checkpoint())), None,
+                   max_sequences=2, max_frames=2, progress=lambda *a: calls.append(a))
+    assert res["frames"] == 4
+    assert {c[3] for c in calls} == {8}                      # 2 sequences x 2 frames x 2 runs
+    done = [c[2] for c in calls]
+    assert done == sorted(done) and done[0] == 0 and done[-1] == 8
+    assert [c[1] for c in calls[:2]] == ["tactile", "tactile"] and calls[-1][1] == "fixed"
+    assert {c[0] for c in calls} == set(res["sequences"])

@@ -4,16 +4,19 @@ from __future__ import annotations
 
 import argparse
 
+from capture.args import integer, number
+
 NAME = "demo"
 HELP = ("record ~10 s from the virtual glove + a replay camera (self-generated data), show it, "
         "then reconstruct its first seconds")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--duration", type=float, default=10.0, help="seconds to record (default 10)")
+    p.add_argument("--duration", type=number(min=0, min_open=True, max=3600, unit="s"), default=10.0,
+                   help="seconds to record (default 10)")
     p.add_argument("--out", metavar="FILE.h5", help="default ./recordings/demo-<UTC>.h5")
     p.add_argument("--model", metavar="PATH", help="tracking-net checkpoint (default: the shipped one)")
-    p.add_argument("--reconstruct-frames", type=int, default=60, metavar="N",
+    p.add_argument("--reconstruct-frames", type=integer(min=0), default=60, metavar="N",
                    help="camera frames to reconstruct (default 60, 2 s; 0: skip)")
 
 
@@ -21,15 +24,10 @@ def run(args) -> int:
     import sys
     import tempfile
 
-    from capture.cli import CommandError
     from capture.commands import info, record, validate
     from sessions.demo_data import write_demo_sequence
     from sessions.record import RecordRequest, default_out
 
-    if args.duration <= 0:
-        raise CommandError("--duration must be > 0")
-    if args.reconstruct_frames < 0:
-        raise CommandError("--reconstruct-frames must be >= 0")
     model = _model(args) if args.reconstruct_frames else None   # a bad --model: before recording
     out = args.out or default_out(prefix="demo-")
     with tempfile.TemporaryDirectory(prefix="vitam-demo-") as tmp:

@@ -31,6 +31,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="points sampled for each object IoU (default and minimum 100000)")
     p.add_argument("--per-sequence", action="store_true",
                    help="also print each sequence's table (the JSON always has per_sequence)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true",
                    help='one JSON object: {"net", "tactile", "fixed", "ms_per_frame", "frames", '
                         '"per_category", "per_sequence", ...}')
@@ -56,11 +57,14 @@ def run(args) -> int:
         model = load_model(cfg.model, cfg)
     except (FileNotFoundError, ValueError, OSError) as e:
         raise CommandError(first_line(e)) from None
-    bar = tqdm(unit="run", desc="eval reconstruct", disable=None, file=sys.stderr)
+    bar = tqdm(unit="frame", desc="eval reconstruct", disable=True if args.quiet else None,
+               file=sys.stderr)
 
-    def prog(name, mode):
-        bar.set_postfix_str(f"{name[:28]} {mode}")
-        bar.update(1)
+    def prog(name, mode, done, total):
+        if bar.total != total:
+            bar.total = total
+        bar.set_postfix_str(f"{name[:28]} {mode}", refresh=False)
+        bar.update(done - bar.n)
     try:
         res = evaluate(args.data, cfg, None if args.split == "all" else args.split,
                        args.max_sequences, args.max_frames, args.iou_samples, model=model,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from capture.args import number
 from drivers.errors import first_line
 from drivers.fileio import HDF5_FILE, file_format
 
@@ -38,9 +39,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--meshes", metavar="DIR", help="reconstruction: per-frame hand and object meshes")
     g.add_argument("--gltf", metavar="FILE", help="reconstruction: one animated glTF scene (.glb)")
     g.add_argument("--params", metavar="FILE", help="reconstruction: hand parameters (.npz or .json)")
-    p.add_argument("--max-skew-ms", type=float, default=50.0,
+    p.add_argument("--max-skew-ms", type=number(min=0, min_open=True, unit="ms"), default=50.0,
                    help="pairing tolerance for live recordings (default 50 ms)")
     p.add_argument("--mesh-format", choices=("ply", "obj"), default="ply", help="--meshes file format")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--net", action="store_true", help="reconstruction: the network's hand, not the refined one")
     p.add_argument("--session", dest="source_session", metavar="S.h5",
                    help="reconstruction --hot: the source session (default: the path the result stores)")
@@ -111,10 +113,9 @@ def run(args) -> int:
     if state == "recording":
         raise CommandError(f"{args.session} is not finalised (live or interrupted); "
                            f"run 'capture validate --repair' first")
-    if args.max_skew_ms <= 0:
-        raise CommandError("--max-skew-ms must be > 0")
     try:
-        with tqdm(total=n, unit="frame", desc="export", disable=None) as bar:
+        with tqdm(total=n, unit="frame", desc="export",
+                  disable=True if args.quiet else None) as bar:
             if args.hot:
                 out = export_hot(args.session, args.hot, max_skew_ms=args.max_skew_ms,
                                  progress=bar.update)
@@ -148,7 +149,8 @@ def _run_reconstruction(args) -> int:
                 raise CommandError(f"{args.session} has no reconstructed frames")
             partial = r.status != "complete"
             n, planned = r.frames, r.planned_frames
-            with tqdm(total=r.frames, unit="frame", desc="export", disable=None) as bar:
+            with tqdm(total=r.frames, unit="frame", desc="export",
+                      disable=True if args.quiet else None) as bar:
                 if args.meshes:
                     files = X.export_meshes(r, args.meshes, args.mesh_format, refined,
                                             progress=bar.update)

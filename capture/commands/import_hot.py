@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 
+from capture.args import number
 from drivers.errors import first_line
 
 NAME = "import-hot"
@@ -19,7 +20,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="S.h5|DIR",
                    help="output session file (with --all: output directory)")
     p.add_argument("--all", action="store_true", help="import every sequence under DIR")
-    p.add_argument("--fps", type=float, default=30.0, help="frame rate to stamp (default 30)")
+    p.add_argument("--fps", type=number(min=0, min_open=True, max=10000, unit="Hz"), default=30.0,
+                   help="frame rate to stamp (default 30)")
     p.add_argument("--calib", metavar="FILE", help="calibration for the raw counts (default built-in)")
 
 
@@ -34,8 +36,6 @@ def run(args) -> int:
     from drivers.hot import HotFormatError, HotSequence, find_sequences
     from sessions.hot_io import default_name, import_hot
 
-    if args.fps <= 0:
-        raise CommandError("--fps must be > 0")
     src = Path(args.dir)
     if not src.exists():
         raise CommandError(f"{src}: no such directory")

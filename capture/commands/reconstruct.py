@@ -85,6 +85,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="camera-glove pairing tolerance (default 50 ms)")
     add_threads_argument(p, "torch threads in this process")
     p.add_argument("--json", action="store_true", help="print the summaries as one JSON list")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
 def run(args) -> int:
@@ -111,7 +112,7 @@ def run(args) -> int:
     except ValueError as e:
         raise CommandError(first_line(e), 2) from None
     rows = []
-    disable = None if not args.json else True
+    disable = True if args.json or args.quiet else None    # None: shown on a terminal only
     if args.ray is None:
         try:
             from recon.reconstruct import load_model

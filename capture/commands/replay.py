@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from capture.args import number
+
 NAME = "replay"
 HELP = "re-emit a session's glove and camera streams through the replay drivers"
 DESCRIPTION = """Play a session file (or a HOT sequence directory) back in real time through the
@@ -13,9 +15,11 @@ any glove reader (capture glove-monitor /dev/pts/N, another recorder) can consum
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("source", help="session file (.h5) or HOT sequence directory")
-    p.add_argument("--speed", type=float, default=1.0, help="playback speed factor (default 1)")
+    p.add_argument("--speed", type=number(min=0, min_open=True, max=1000), default=1.0,
+                   help="playback speed factor (default 1)")
     p.add_argument("--loop", action="store_true", help="loop until Ctrl-C / --seconds")
-    p.add_argument("--seconds", type=float, help="stop after S seconds")
+    p.add_argument("--seconds", type=number(min=0, min_open=True, unit="s"),
+                   help="stop after S seconds")
     p.add_argument("--glove-out", action="store_true",
                    help="also write the glove stream (wire format) to a pseudo-terminal")
     p.add_argument("--byte-order", choices=("little", "big"), default="little",
@@ -33,10 +37,6 @@ def run(args) -> int:
     from drivers.device import DeviceError, DeviceNotFound, DeviceState
     from sessions.sources import SOURCES
 
-    if args.speed <= 0:
-        raise CommandError("--speed must be > 0")
-    if args.seconds is not None and args.seconds <= 0:
-        raise CommandError("--seconds must be > 0")
     src = Path(args.source)
     if not src.exists():
         raise CommandError(f"{src}: no such file or directory")

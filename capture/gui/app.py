@@ -6,7 +6,6 @@ saves the window after ``after`` seconds of live data and exits.
 """
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
@@ -267,30 +266,7 @@ def schedule_screenshot(app, win, out: Path, after: float, *, ready,
     return result
 
 
-def build_parser(p: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
-    p = p or argparse.ArgumentParser(prog="capture gui")
-    p.add_argument("--demo", action="store_true",
-                   help="start the virtual glove and the synthetic depth camera at once")
-    p.add_argument("--screenshot", metavar="OUT.png",
-                   help="save the window as a PNG after --after seconds and exit")
-    p.add_argument("--after", type=float, default=2.0, metavar="S",
-                   help="seconds of live data before the screenshot (default 2)")
-    p.add_argument("--sessions", metavar="DIR",
-                   help="session folder for recording and the browser (default ./recordings)")
-    p.add_argument("--glove", metavar="PORT", help="connect this glove at start (port, URL or 'emulated')")
-    p.add_argument("--camera", metavar="SPEC",
-                   help="connect this camera at start (oak[:ID] | replay:PATH | synthetic[:FPS])")
-    p.add_argument("--fps", type=float, default=30.0, metavar="HZ",
-                   help="view refresh rate, 30-60 Hz (default 30)")
-    return p
+if __name__ == "__main__":      # python -m capture.gui.app: the same as 'capture gui'
+    from capture.cli import main
 
-
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    return run_app(demo=args.demo, screenshot=args.screenshot, after=args.after,
-                   sessions_dir=args.sessions, glove=args.glove, camera=args.camera,
-                   refresh_hz=args.fps)
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(["gui", *sys.argv[1:]]))

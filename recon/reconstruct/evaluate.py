@@ -29,8 +29,11 @@ def evaluate(data, config: ReconstructConfig | None = None, split: str | None = 
     "sequences": [...], "per_category": {cat: {stage: {...}}}, "per_sequence": {name: {stage:
     {...}}}}``; each stage dict holds
     iou_pct, cd_mm, contact_sdf_mm (the network's object: the same for every stage), mpjpe_mm,
-    pd_mm, ciou_pct, frames. ``progress(sequence name, stage)`` before each run."""
+    pd_mm, ciou_pct, frames. ``progress(sequence name, stage, done, total)`` after every
+    reconstructed frame: frames done and to do over all runs (each sequence is reconstructed
+    twice, ``tactile`` and ``fixed``)."""
     from drivers.errors import HotFormatError
+    from drivers.hot import HotSequence
     from recon import metrics as M
     from recon.eval_refine import detect_convention, load_gt_sequence
     from recon.force_hand import HotHandForward
@@ -46,6 +49,8 @@ def evaluate(data, config: ReconstructConfig | None = None, split: str | None = 
     if not paths:
         raise HotFormatError(f"{data}: no sequences in split {split!r}")
     model = model or load_model(cfg.model, cfg)
+    total = 2 * sum(min(len(HotSequence(p).frames), max_frames or np.inf) for p in paths)
+    done = 0
     gt_hand = HotHandForward(model.tracker.hand)
     rows: dict[str, dict[str, dict[str, list]]] = {}        # per sequence, then stage
     ms = {"net": [], "refine_tactile": [], "refine_fixed": [], "write": []}
@@ -61,11 +66,14 @@ def evaluate(data, config: ReconstructConfig | None = None, split: str | None = 
             sess = import_hot(p, tmp / f"s{k:04d}.h5")
             seq_row = rows[sequence_key(rows, seq.name, p)] = {s: empty_row() for s in STAGES}
             for mode in ("tactile", "fixed"):
-                if progress:
-                    progress(seq.name, mode)
                 from dataclasses import replace
                 run_cfg = replace(cfg, refine=mode, frames=(0, seq.frames))
-                summ = reconstruct_session(sess, tmp / mode, run_cfg, model=model, force=True)
+                tick = None if progress is None else (
+                    lambda i, n, name=seq.name, mode=mode, base=done:
+                    progress(name, mode, base + i, total))
+                summ = reconstruct_session(sess, tmp / mode, run_cfg, model=model, force=True,
+                                           progress=tick)
+                done += seq.frames
                 if summ.status != "done":
                     raise RuntimeError(f"{seq.name}: reconstruction {summ.status}: {summ.reason}")
                 with open_reconstruction(summ.out) as r:
