@@ -2,17 +2,24 @@
 recognised behind the exception it surfaced as."""
 from __future__ import annotations
 
+from contextlib import contextmanager
 
+
+@contextmanager
 def sigterm_as_interrupt():
-    """Make SIGTERM raise KeyboardInterrupt in the main thread, as Ctrl-C does (one line, the
-    output left as an interrupt leaves it, exit code 130). Returns the previous handler, for
-    ``signal.signal(signal.SIGTERM, old)``."""
+    """``with sigterm_as_interrupt():`` SIGTERM raises KeyboardInterrupt in the main thread, as
+    Ctrl-C does (one line, the output left as an interrupt leaves it, exit code 130); the
+    previous handler is restored on leaving."""
     import signal
 
     def on_term(signum, frame):
         raise KeyboardInterrupt
 
-    return signal.signal(signal.SIGTERM, on_term)
+    old = signal.signal(signal.SIGTERM, on_term)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 def interrupted(e: BaseException) -> bool:

@@ -32,12 +32,10 @@ def test_an_interrupt_behind_another_exception_is_recognised():
 
 
 def test_sigterm_raises_keyboard_interrupt_until_restored():
-    old = sigterm_as_interrupt()
-    try:
+    old = signal.getsignal(signal.SIGTERM)
+    with sigterm_as_interrupt():
         with pytest.raises(KeyboardInterrupt):
             os.kill(os.getpid(), signal.SIGTERM)   # the handler runs at the next bytecode
             for _ in range(1000):
                 pass
-    finally:
-        signal.signal(signal.SIGTERM, old)
     assert signal.getsignal(signal.SIGTERM) is old

@@ -102,7 +102,6 @@ def _check_writable_dir(path, option: str) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import os
-    import signal
     import sys
     from pathlib import Path
 
@@ -118,10 +117,10 @@ def run(args: argparse.Namespace) -> int:
                 from None
     if args.workers < 1:
         raise CommandError("--workers must be >= 1")
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        cores = os.cpu_count() or 1
+    from recon.sim.generate import (INCOMPLETE, SimConfig, generate, holds_dataset,
+                                    session_names, usable_cores)
+
+    cores = len(usable_cores()) or os.cpu_count() or 1
     if args.workers > cores:
         print(f"capture simulate: note: --workers {args.workers} is more than the {cores} "
               f"cores this process may use: the run is not faster, only uses more memory",
@@ -129,8 +128,6 @@ def run(args: argparse.Namespace) -> int:
     if args.fps <= 0:
         raise CommandError("--fps must be > 0")
     out = Path(args.out)
-    from recon.sim.generate import (INCOMPLETE, SimConfig, generate, holds_dataset,
-                                    session_names)
 
     try:
         cfg = SimConfig(categories=args.categories, sequences=args.sequences, frames=args.frames,
@@ -173,8 +170,7 @@ def run(args: argparse.Namespace) -> int:
 
     partial = (f"{out} holds a partial dataset: remove it (or choose another --out) before "
                f"simulating again; {out / INCOMPLETE} marks it, readers refuse it")
-    old_term = sigterm_as_interrupt()
-    try:
+    with sigterm_as_interrupt():
         try:
             results = generate(out, cfg, workers=args.workers, progress=progress)
         except (KeyboardInterrupt, ImportError) as e:
@@ -200,8 +196,6 @@ def run(args: argparse.Namespace) -> int:
                                    f"complete, {args.sessions} holds some of this run's "
                                    f"session files (the last one partial)", 130) from None
             print(f"wrote {len(paths)} session files to {args.sessions}")
-    finally:
-        signal.signal(signal.SIGTERM, old_term)
     n_frames = sum(r["frames"] for r in results)
     secs = sum(r["seconds"] for r in results)
     print(f"wrote {len(results)} sequences ({n_frames} frames, {cfg.views} view(s) each) to {out}"

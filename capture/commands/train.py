@@ -61,7 +61,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import signal
     from pathlib import Path
 
     from capture.cli import CommandError
@@ -97,9 +96,9 @@ def run(args: argparse.Namespace) -> int:
         bar.update(1)
         bar.set_postfix_str(" ".join(f"{k} {v:.4g}" for k, v in terms.items()))
 
-    old_term = sigterm_as_interrupt()         # SIGTERM: as Ctrl-C, the last checkpoint kept
     try:
-        res = train(cfg, progress)
+        with sigterm_as_interrupt():          # SIGTERM: as Ctrl-C, the last checkpoint kept
+            res = train(cfg, progress)
     except (HotFormatError, ValueError) as e:
         raise CommandError(str(e)) from None
     except (KeyboardInterrupt, ImportError) as e:
@@ -111,7 +110,6 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(f"interrupted; the checkpoint of the last finished epoch is kept in "
                            f"{cfg.out} (--resume continues from it)", 130) from None
     finally:
-        signal.signal(signal.SIGTERM, old_term)
         if bar is not None:
             bar.close()
     last = res.history[-1] if res.history else {}

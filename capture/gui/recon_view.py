@@ -390,13 +390,15 @@ class ReconView(QtWidgets.QWidget):
             return
         import html
 
+        from recon.reconstruct.config import refine_ran
+
         model = d.recon.model or {}
         mname = Path(str(model.get("path") or model.get("checkpoint") or "shipped")).name
         frame = d.recon.frame
         summ = d.recon.summary or {}
         # the mode that ran (a session without a glove runs "fixed" whatever was asked), and
         # the run's own warnings (no glove, no extrinsics, unpaired frames)
-        mode = summ.get("refine_mode") or d.config.refine
+        mode = refine_ran(d.recon)
         warns = [str(w) for w in (summ.get("warnings") or [])]
         text = (f"<b>{d.session_path.name}</b> \u2192 {d.result_path.name} &nbsp; "
                 f"{d.frames} frame(s), {d.status}; refine <i>{mode}</i>, model {mname}; "

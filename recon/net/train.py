@@ -205,9 +205,10 @@ def train(cfg: TrainConfig, progress=None) -> TrainResult:
                   max_frames=cfg.max_frames, augment=aug)
     val_root, val_split = (cfg.val_data, None) if cfg.val_data else (cfg.data, "val")
     val = None
-    if cfg.val_data and not any(split_sequences(r, None) for r in as_roots(cfg.val_data)):
+    has_val = any(split_sequences(r, val_split) for r in as_roots(val_root))
+    if cfg.val_data and not has_val:
         raise HotFormatError(f"--val-data {cfg.val_data}: no sequences to validate on")
-    if any(split_sequences(r, val_split) for r in as_roots(val_root)):
+    if has_val:
         val = HotPairs(val_root, val_split, ncfg, SampleConfig(seed=cfg.seed + 1), hand=ds.hand,
                        max_sequences=cfg.max_sequences, max_frames=cfg.max_frames)
     log = out / "log.csv"

@@ -12,6 +12,14 @@ def refine_that_runs(requested: str, has_glove: bool) -> str:
     stream has no forces for ``tactile`` and runs ``fixed``."""
     return requested if has_glove or requested == "off" else "fixed"
 
+
+def refine_ran(result) -> str:
+    """The refinement a result's run performed (``result``: a ``sessions.reconstruction``
+    Reconstruction): its summary's, written when the run finished, else, for a partial result,
+    ``refine_that_runs`` of its config and glove."""
+    return ((result.summary or {}).get("refine_mode")
+            or refine_that_runs(result.config.get("refine"), result.has_forces))
+
 PIPELINE_FORCE_OPT = {"w_o": 0.1}
 """The reconstruction's own overrides of ForceOptConfig's defaults (which were tuned for the
 realistic protocol's start, docs/force-optimisation.md): here the optimisation starts from the

@@ -204,10 +204,10 @@ def hand_params_doc(r: Reconstruction) -> dict:
     from recon.hand import KEYPOINT_NAMES
 
     net, ref = r.hand_params(False), r.hand_params(True)
-    from .config import refine_that_runs
+    from .config import refine_ran
 
     asked = r.config.get("refine")
-    ran = r.summary.get("refine_mode") or refine_that_runs(asked, r.has_forces)
+    ran = refine_ran(r)
     meta = {"format": "vitam-hand-params", "version": "1.0", "units": "metres (lengths), radians (angles)",
             "frame": r.frame, "frame_note": ("world: table frame, z up, from the session's camera "
                                              "extrinsics (HOT imports: HOT's world frame)"

@@ -357,6 +357,17 @@ def generate(out: str | Path, cfg: SimConfig, workers: int = 1, progress=None) -
     return results
 
 
+def usable_cores() -> list[int]:
+    """The CPU cores this process may run on (its affinity mask), sorted; [] where the OS does
+    not say (not Linux)."""
+    import os
+
+    try:
+        return sorted(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return []
+
+
 def _generate_parallel(out: Path, cfg: SimConfig, todo: list[Job], workers: int,
                        progress) -> list[dict]:
     """``todo`` on ``workers`` spawned processes (see ``generate``)."""
@@ -368,10 +379,7 @@ def _generate_parallel(out: Path, cfg: SimConfig, todo: list[Job], workers: int,
 
     ctx = mp.get_context("spawn")
     cores = None
-    try:
-        avail = sorted(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        avail = []
+    avail = usable_cores()
     if PIN_WORKERS and 1 < workers <= len(avail):
         cores = ctx.Queue()
         for k in range(workers):
